@@ -1,0 +1,291 @@
+"""``uvms launch FILE``: the pAntler of uvms.
+
+Starts the db, then every process of the mission in order, each waited for
+(with a deadline) until its liveliness token appears; prefixes each child's
+output with its name (and keeps it in ``<run>/logs/<name>.log``); restarts
+processes marked ``respawn``; stops everything on Ctrl-C/SIGTERM or when
+MISSION_COMPLETE is published.
+
+Exit codes: 0 when the mission completed or was stopped on request, 1 when a
+required process died or never came up (the message names it), 2 for an
+invalid mission file (nothing is started).
+
+No orphans: children run in their own session with a parent-death signal
+(Linux) and also watch the launcher's pid and the db's liveliness, so even a
+SIGKILL of ``uvms launch`` takes them down within seconds.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, TextIO
+
+from uvms_common import bus as keys
+from uvms_common import messages
+from uvms_common.mission import Mission, ProcessSpec, load_mission
+
+from . import bus
+from .registry import app_class
+from .runner import ENV_EPOCH, ENV_PARENT, ENV_RUN_DIR, set_parent_death_signal
+
+
+class LaunchError(Exception):
+    """A process died or never came up; the message names it."""
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    spec: ProcessSpec | None = None
+    proc: subprocess.Popen | None = None
+    restarts: int = 0
+    restart_at: float | None = None
+    reader: threading.Thread | None = None
+    exit_codes: list[int] = field(default_factory=list)
+
+
+class _Output:
+    """Serialises the children's prefixed lines onto one stream."""
+
+    def __init__(self, stream: TextIO, width: int):
+        self.stream, self.width = stream, width
+        self.lock = threading.Lock()
+
+    def line(self, name: str, text: str) -> None:
+        with self.lock:
+            self.stream.write(f"[{name:<{self.width}}] {text}\n")
+            self.stream.flush()
+
+    def note(self, text: str) -> None:
+        self.line("launch", text)
+
+
+def default_run_dir(mission: Mission) -> Path:
+    stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
+    return Path(mission.settings["log_dir"]) / f"{mission.name}-{stamp}"
+
+
+class Launcher:
+    """Starts, watches and stops the processes of one mission."""
+
+    def __init__(self, mission: Mission, run_dir: Path, *, stream: TextIO = sys.stdout,
+                 python: str = sys.executable):
+        self.mission = mission
+        self.run_dir = run_dir
+        self.settings = mission.settings
+        self.community = self.settings["community"]
+        names = ["db"] + [p.name for p in mission.processes] + ["launch"]
+        self.out = _Output(stream, max(len(n) for n in names))
+        base = [python, "-m", "apps.cli"]
+        sets = [a for o in mission.overrides for a in ("--set", o)]
+        self.db = Child("db", base + ["db", "--mission", str(mission.path)] + sets)
+        self.children = [Child(p.name, base + ["app", p.app, "--mission", str(mission.path),
+                                               "--name", p.name] + sets, spec=p)
+                         for p in mission.processes]
+        self.env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.env[ENV_RUN_DIR] = str(run_dir.resolve())
+        self.env[ENV_EPOCH] = repr(time.time())
+        self.env[ENV_PARENT] = str(os.getpid())
+        self.alive: set[str] = set()
+        self._alive_lock = threading.Lock()
+        self.complete = threading.Event()
+        self.stop_requested = threading.Event()
+        self.transport: bus.ZenohTransport | None = None
+        (run_dir / "logs").mkdir(parents=True, exist_ok=True)
+
+    # ---- children ----------------------------------------------------------
+    def _spawn(self, child: Child) -> None:
+        log = open(self.run_dir / "logs" / f"{child.name}.log", "a", buffering=1)
+        child.proc = subprocess.Popen(
+            child.argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT, env=self.env, text=True, bufsize=1,
+            start_new_session=True, preexec_fn=set_parent_death_signal)
+
+        def pump(proc=child.proc, name=child.name):
+            with log:
+                for line in proc.stdout:
+                    line = line.rstrip("\n")
+                    log.write(line + "\n")
+                    self.out.line(name, line)
+        child.reader = threading.Thread(target=pump, name=f"out-{child.name}", daemon=True)
+        child.reader.start()
+
+    def _on_token(self, key: str, alive: bool) -> None:
+        name = key.rsplit("/", 1)[-1]
+        with self._alive_lock:
+            (self.alive.add if alive else self.alive.discard)(name)
+
+    def _is_alive(self, name: str) -> bool:
+        with self._alive_lock:
+            return name in self.alive
+
+    def _wait_up(self, child: Child, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if self._is_alive(child.name):
+                return
+            code = child.proc.poll()
+            if code is not None:
+                child.reader.join(1.0)
+                raise LaunchError(f"process {child.name!r} exited with code {code} "
+                                  "before it came up")
+            if self.stop_requested.wait(0.02):
+                raise KeyboardInterrupt
+        raise LaunchError(f"process {child.name!r} did not come up within {timeout:g} s "
+                          "(no liveliness token)")
+
+    def _on_complete(self, key: str, payload: bytes, sender=None) -> None:
+        try:
+            messages.decode(payload)
+        except messages.MessageError:
+            return
+        self.complete.set()
+
+    # ---- main ----------------------------------------------------------------
+    def run(self) -> int:
+        timeout = self.settings["startup_timeout"]
+        code = 0
+        try:
+            self.out.note(f"mission {self.mission.name}: run directory {self.run_dir}")
+            self._spawn(self.db)
+            self.transport = bus.ZenohTransport(
+                self._open_bus(timeout), sender="launch")
+            self.transport.watch_tokens(keys.live_key(self.community, "*"), self._on_token)
+            self.transport.subscribe(keys.var_key(self.community, "MISSION_COMPLETE"),
+                                     self._on_complete)
+            self._wait_up(self.db, timeout)
+            for child in self.children:
+                self._spawn(child)
+                self._wait_up(child, timeout)
+            self.out.note(f"all {len(self.children) + 1} processes up")
+            code = self._watch()
+        except LaunchError as exc:
+            self.out.note(f"error: {exc}")
+            code = 1
+        except KeyboardInterrupt:
+            self.out.note("stop requested")
+            code = 0
+        finally:
+            self._shutdown()
+        return code
+
+    def _open_bus(self, timeout: float):
+        deadline = time.monotonic() + timeout
+        while True:
+            try:
+                return bus.open_session(connect=[bus.endpoint(self.settings["port"])])
+            except bus.BusError as exc:
+                if self.db.proc.poll() is not None:
+                    raise LaunchError(f"process 'db' exited with code {self.db.proc.returncode} "
+                                      "before it came up") from None
+                if time.monotonic() > deadline:
+                    raise LaunchError(f"process 'db' did not come up: {exc}") from None
+
+    def _watch(self) -> int:
+        started = time.monotonic()
+        limit = self.settings["max_duration"]
+        while True:
+            if self.complete.is_set():
+                self.out.note("MISSION_COMPLETE: stopping")
+                return 0
+            if self.stop_requested.is_set():
+                self.out.note("stop requested")
+                return 0
+            if limit and time.monotonic() - started > limit:
+                raise LaunchError(f"mission exceeded max_duration {limit:g} s")
+            if self.db.proc.poll() is not None:
+                raise LaunchError(f"process 'db' died with code {self.db.proc.returncode}")
+            now = time.monotonic()
+            for child in self.children:
+                if child.restart_at is not None:
+                    if now >= child.restart_at:
+                        child.restart_at = None
+                        child.restarts += 1
+                        self.out.note(f"restarting {child.name} "
+                                      f"({child.restarts}/{child.spec.max_restarts})")
+                        self._spawn(child)
+                    continue
+                if child.proc is None or child.proc.poll() is None:
+                    continue
+                code = child.proc.returncode
+                child.exit_codes.append(code)
+                child.proc = None
+                spec = child.spec
+                if spec.respawn and child.restarts < spec.max_restarts:
+                    self.out.note(f"process {child.name} died with code {code}; "
+                                  f"restart in {spec.restart_delay:g} s")
+                    child.restart_at = now + spec.restart_delay
+                elif spec.required:
+                    why = "" if not spec.respawn else f" after {child.restarts} restarts"
+                    raise LaunchError(f"required process {child.name!r} died with code "
+                                      f"{code}{why}")
+                else:
+                    self.out.note(f"process {child.name} died with code {code} (not required)")
+            self.stop_requested.wait(0.05)
+
+    def _shutdown(self) -> None:
+        # Apps first (reverse start order), then the logger so it records their
+        # last words, then the db.
+        apps = [c for c in reversed(self.children) if c.spec.app != "logger"]
+        loggers = [c for c in self.children if c.spec.app == "logger"]
+        for group in (apps, loggers, [self.db]):
+            self._stop_group(group)
+        if self.transport is not None:
+            closer = threading.Thread(target=self.transport.close, daemon=True)
+            closer.start()
+            closer.join(2.0)
+        for c in [self.db] + self.children:
+            if c.reader is not None:
+                c.reader.join(1.0)
+
+    def _stop_group(self, group: list[Child], grace: float = 5.0) -> None:
+        running = [c for c in group if c.proc is not None and c.proc.poll() is None]
+        for c in running:
+            try:
+                c.proc.send_signal(signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+        deadline = time.monotonic() + grace
+        for c in running:
+            try:
+                c.proc.wait(max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                self.out.note(f"{c.name} ignored SIGTERM; killing it")
+                c.proc.kill()
+                c.proc.wait(2.0)
+
+
+def launch(path: str, *, out: str | None = None, overrides=(), stream: TextIO = sys.stdout,
+           summarise: Callable[[Path, TextIO], None] | None = None) -> int:
+    """Run a mission; returns the exit code (see module docstring)."""
+    mission = load_mission(path, overrides=overrides, app_lookup=app_class)
+    run_dir = Path(out) if out else default_run_dir(mission)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "launch.json").write_text(json.dumps({
+        "mission": str(mission.path), "name": mission.name, "overrides": list(overrides),
+        "settings": mission.settings, "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+    }, indent=2))
+    launcher = Launcher(mission, run_dir, stream=stream)
+
+    def on_signal(signum, frame):
+        launcher.stop_requested.set()
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        code = launcher.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    if summarise is not None:
+        summarise(run_dir, stream)
+    stream.write(f"run directory: {run_dir}\n")
+    return code

@@ -1,0 +1,155 @@
+"""Running one app as its own process (``uvms app NAME`` and ``uvms db``).
+
+The process connects to its community's db (or, for the db, becomes the
+router), runs the app until SIGTERM/SIGINT, the loss of its launcher, or
+the loss of the db, and exits with the runtime's code:
+
+===== ==========================================
+code  meaning
+===== ==========================================
+0     stopped on request
+1     the app failed
+2     invalid configuration (nothing ran)
+3     lost the db for longer than ``db_timeout``
+4     lost the launcher (``uvms launch`` died)
+===== ==========================================
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import sys
+import threading
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from uvms_common.app import AppRuntime
+from uvms_common.clock import make_clock
+from uvms_common.errors import ConfigError
+from uvms_common.mission import GLOBAL_PARAMS, load_mission, parse_override
+from uvms_common.params import resolve
+
+from . import bus
+from .registry import app_class
+
+ENV_RUN_DIR = "UVMS_RUN_DIR"
+ENV_EPOCH = "UVMS_CLOCK_EPOCH"
+ENV_PARENT = "UVMS_PARENT_PID"
+
+
+@dataclass
+class BusOptions:
+    """Where a process or tool finds the bus (command-line flags)."""
+    community: str | None = None
+    port: int | None = None
+    connect: list[str] = field(default_factory=list)
+
+    def endpoints(self, settings: dict) -> list[str]:
+        if self.connect:
+            return list(self.connect)
+        return [bus.endpoint(self.port or settings["port"])]
+
+
+def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:
+    """Ask Linux to send ``sig`` to this process when its parent dies.
+
+    Used as ``preexec_fn`` by ``uvms launch``; a no-op elsewhere.
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(sig), 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+
+
+def _watch_parent(runtime: AppRuntime) -> None:
+    """Stop the runtime when the launcher that started this process is gone."""
+    want = os.environ.get(ENV_PARENT)
+    if not want:
+        return
+    want_pid = int(want)
+
+    def loop():
+        while not runtime.stopping:
+            if os.getppid() != want_pid:
+                runtime.stop(4, "lost the launcher")
+                return
+            runtime._stop.wait(0.5)
+    threading.Thread(target=loop, name="parent-watch", daemon=True).start()
+
+
+def build_runtime(app_name: str, *, mission_file: str | None, instance: str | None,
+                  overrides: Sequence[str], opts: BusOptions) -> tuple[AppRuntime, list[str]]:
+    """Resolve everything an app process needs; raises ConfigError before any I/O."""
+    cls = app_class(app_name)
+    if mission_file:
+        mission = load_mission(mission_file, overrides=overrides, app_lookup=app_class)
+        settings = mission.settings
+        if app_name == "db":
+            spec_config = {"port": settings["port"], "listen": settings["listen"],
+                           "connect": settings["connect"]}
+            remap, name, file = {}, "db", str(mission.path)
+        else:
+            spec = mission.process(instance or app_name)
+            if spec.app != app_name:
+                raise ConfigError(f"process {spec.name!r} runs app {spec.app!r}, not {app_name!r}",
+                                  file=str(mission.path))
+            spec_config, remap, name, file = spec.config, spec.remap, spec.name, str(mission.path)
+    else:
+        settings = resolve(GLOBAL_PARAMS, {}, where="global")
+        spec_config, remap, name, file = {}, {}, instance or app_name, None
+        for text in overrides:
+            proc, param, value = parse_override(text)
+            if proc == "global":
+                settings = resolve(GLOBAL_PARAMS, {**settings, param: value}, where="global")
+            else:
+                spec_config[param] = value
+    if opts.community:
+        settings["community"] = opts.community
+    if opts.port:
+        settings["port"] = opts.port
+    if app_name == "db":
+        spec_config = {**spec_config, **({"port": opts.port} if opts.port else {})}
+        if opts.connect:
+            spec_config["connect"] = list(opts.connect)
+    epoch = os.environ.get(ENV_EPOCH)
+    clock = make_clock(settings["clock"], warp=settings["time_warp"],
+                       epoch=float(epoch) if epoch else None)
+    runtime = AppRuntime(cls, transport=None, community=settings["community"], instance=name,
+                         clock=clock, config=spec_config, remap=remap, file=file,
+                         seed=settings["seed"], run_dir=os.environ.get(ENV_RUN_DIR))
+    return runtime, opts.endpoints(settings)
+
+
+def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
+    """Open the bus, run the app, close; returns the exit code."""
+    if runtime.app_cls.NAME == "db":
+        cfg = runtime.config
+        listen = [bus.endpoint(cfg["port"])] + list(cfg["listen"])
+        session = bus.open_session(mode="router", listen=listen, connect=cfg["connect"])
+    else:
+        session = bus.open_session(connect=endpoints)
+    runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
+
+    def on_signal(signum, frame):
+        runtime.stop(0, f"signal {signal.Signals(signum).name}")
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    _watch_parent(runtime)
+    try:
+        code = runtime.run()
+    finally:
+        # Closing a zenoh session can block on a dead peer: never hang on exit.
+        closer = threading.Thread(target=runtime.transport.close, daemon=True)
+        closer.start()
+        closer.join(2.0)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    return code
+
+
+def default_run_dir() -> Path:
+    return Path(os.environ.get(ENV_RUN_DIR) or ".")

@@ -1,0 +1,517 @@
+"""The app anatomy: MOOSApp's OnStartUp / OnNewMail / Iterate over any transport.
+
+An app subclasses :class:`App`, declares its parameters, subscriptions and
+publications, and fills in the three hooks::
+
+    class Doubler(App):
+        NAME = "doubler"
+        DESCRIPTION = "publishes twice its input"
+        PARAMS = (Param("gain", float, 2.0, help="factor"),)
+        SUBSCRIBES = (Sub("X", "double", "input"),)
+        PUBLISHES = (Pub("Y", "double", "gain * X"),)
+
+        def on_new_mail(self, mail):
+            for m in mail:
+                self.notify("Y", self.config["gain"] * m.value)
+
+:class:`AppRuntime` runs it: it validates the config against the declared
+parameters, registers the subscriptions (with the mission's renames), asks
+the db for current values (late joiners get them at once, as with MOOSDB's
+Register), queues incoming payloads from the transport's threads and hands
+them, decoded and validated, to ``on_new_mail`` on the app's own thread, calls
+``iterate`` at ``app_tick`` Hz (or when chosen mail arrives, in ``mail``
+mode) and publishes ``<APP>_STATUS`` every ``status_period`` seconds.
+
+Nothing that arrives over the bus can crash an app: a payload that fails
+decoding or its schema is rejected, counted per source and shown in status.
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+import sys
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Iterable, Mapping
+
+from . import bus as keys
+from . import messages
+from .clock import Clock, RealClock
+from .errors import ConfigError, MessageError, TypeConflictError
+from .params import Param, resolve
+
+
+@dataclass(frozen=True)
+class Sub:
+    """A declared subscription.
+
+    Parameters
+    ----------
+    var : str
+        Variable name, or a glob (``NAV_*``, ``*``).
+    type : str or None
+        Expected bus type; ``None`` accepts any.
+    help : str
+    wake : bool
+        In ``mail`` mode, the arrival of this variable runs ``iterate``.
+    """
+    var: str
+    type: str | None = None
+    help: str = ""
+    wake: bool = False
+
+
+@dataclass(frozen=True)
+class Pub:
+    """A declared publication."""
+    var: str
+    type: str
+    help: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Mail:
+    """One delivered variable (MOOS's CMOOSMsg)."""
+    name: str
+    type: str
+    value: Any
+    time: float
+    source: str
+    seq: int
+    key: str
+    #: True for a current value the db handed over at registration
+    initial: bool = False
+
+
+COMMON_PARAMS: tuple[Param, ...] = (
+    Param("app_tick", float, 10.0, unit="Hz", help="iterate rate (AppTick)", min=0.1, max=200.0),
+    Param("mode", str, "tick", help="tick: iterate at app_tick; mail: iterate when a wake "
+          "variable arrives, and at app_tick at the latest", choices=("tick", "mail")),
+    Param("status_period", float, 1.0, unit="s", help="period of <APP>_STATUS", min=0.05, max=60.0),
+    Param("max_payload", int, messages.MAX_PAYLOAD_BYTES, unit="B",
+          help="larger payloads are rejected", min=256, max=64 << 20),
+    Param("db_timeout", float, 3.0, unit="s",
+          help="exit when the db has been gone this long (0: never)", min=0.0, max=3600.0),
+)
+
+
+class App:
+    """Base class of every uvms app.  Subclasses set the class attributes."""
+
+    NAME: ClassVar[str] = "app"
+    DESCRIPTION: ClassVar[str] = ""
+    PARAMS: ClassVar[tuple[Param, ...]] = ()
+    SUBSCRIBES: ClassVar[tuple[Sub, ...]] = ()
+    PUBLISHES: ClassVar[tuple[Pub, ...]] = ()
+    #: overrides of the common parameters' defaults, e.g. ``{"app_tick": 50.0}``
+    DEFAULTS: ClassVar[Mapping[str, Any]] = {}
+
+    def __init__(self, runtime: "AppRuntime"):
+        self._rt = runtime
+        self.config: dict[str, Any] = runtime.config
+
+    # ---- declarations ----------------------------------------------------
+    @classmethod
+    def param_list(cls) -> tuple[Param, ...]:
+        """Common parameters (with this app's defaults) followed by the app's own."""
+        common = tuple(dataclasses.replace(p, default=cls.DEFAULTS[p.name])
+                       if p.name in cls.DEFAULTS else p for p in COMMON_PARAMS)
+        return common + tuple(cls.PARAMS)
+
+    @classmethod
+    def interface(cls, instance: str | None = None) -> dict:
+        """Parameters, subscriptions and publications, as declared."""
+        status = f"{(instance or cls.NAME).upper()}_STATUS"
+        return {
+            "app": cls.NAME,
+            "description": cls.DESCRIPTION,
+            "parameters": [p.describe() for p in cls.param_list()],
+            "subscribes": [dataclasses.asdict(s) for s in cls.SUBSCRIBES],
+            "publishes": [dataclasses.asdict(p) for p in cls.PUBLISHES]
+            + [{"var": status, "type": "status", "help": "1 Hz status report"}],
+        }
+
+    # ---- hooks -------------------------------------------------------------
+    def on_startup(self, config: dict[str, Any]) -> None:
+        """Called once with the resolved config, before any mail (OnStartUp)."""
+
+    def on_new_mail(self, mail: list[Mail]) -> None:
+        """Called with the mail that arrived since the last call, in order."""
+
+    def iterate(self) -> None:
+        """Called at ``app_tick`` Hz (or on wake mail in ``mail`` mode)."""
+
+    def on_shutdown(self) -> None:
+        """Called once when the app stops."""
+
+    def status_extra(self) -> dict:
+        """App-specific fields for the status report."""
+        return {}
+
+    # ---- services ------------------------------------------------------------
+    @property
+    def name(self) -> str:
+        return self._rt.instance
+
+    @property
+    def community(self) -> str:
+        return self._rt.community
+
+    @property
+    def seed(self) -> int:
+        """The mission's random seed."""
+        return self._rt.seed
+
+    @property
+    def run_dir(self) -> str | None:
+        """The run's output directory, when launched (``uvms launch --out``)."""
+        return self._rt.run_dir
+
+    def now(self) -> float:
+        """The bus clock's time (s)."""
+        return self._rt.clock.now()
+
+    def notify(self, var: str, value: Any, type: str | None = None) -> None:
+        """Publish ``value`` as variable ``var`` (MOOS's Notify)."""
+        self._rt.notify(var, value, type)
+
+    def register(self, var: str, type: str | None = None, wake: bool = False) -> None:
+        """Subscribe at run time (MOOS's Register)."""
+        self._rt.register(Sub(var, type, wake=wake))
+
+    def warn(self, message: str) -> None:
+        """Record a configuration warning; it shows in the status report."""
+        self._rt.config_warnings.append(message)
+
+    def request_stop(self, code: int = 0) -> None:
+        """Ask the runtime to stop after this call returns."""
+        self._rt.stop(code)
+
+
+def check_remap(app_cls: type[App], remap: Mapping[str, str], community: str, *,
+                file: str | None = None, where: str = "remap",
+                lines: Mapping[str, int] | None = None) -> None:
+    """Check a process's renames: each key is a variable the app declares,
+    each value a valid bus name.
+
+    Raises
+    ------
+    ConfigError
+    """
+    declared = {s.var for s in app_cls.SUBSCRIBES} | {p.var for p in app_cls.PUBLISHES}
+    lines = lines or {}
+    for name, target in remap.items():
+        key = f"{where}.{name}"
+        if name not in declared:
+            raise ConfigError(f"{name!r} is not a variable {app_cls.NAME} subscribes or "
+                              f"publishes; declared: {', '.join(sorted(declared)) or 'none'}",
+                              file=file, key=key, line=lines.get(key))
+        try:
+            (keys.pattern_key if keys.is_pattern(name) else keys.var_key)(community, target)
+        except Exception as exc:
+            raise ConfigError(str(exc), file=file, key=key, line=lines.get(key)) from None
+
+
+@dataclass
+class _Rejections:
+    count: int = 0
+    by_source: dict = dataclasses.field(default_factory=dict)
+
+    def add(self, source: str, variable: str, reason: str) -> None:
+        self.count += 1
+        entry = self.by_source.setdefault(source, {"count": 0, "reason": ""})
+        entry["count"] += 1
+        entry["reason"] = f"{variable}: {reason}"
+
+
+class AppRuntime:
+    """Runs one :class:`App` over a transport.
+
+    Parameters
+    ----------
+    app_cls : type of App
+    transport : uvms_common.bus.Transport
+    community : str
+    instance : str, optional
+        The process's name on the bus (default: the app's NAME).
+    clock : Clock, optional
+        Default :class:`RealClock`.
+    config : mapping, optional
+        The app's config block; validated against ``app_cls.param_list()``.
+    remap : mapping, optional
+        Declared variable name -> bus name (``VAR`` or ``OTHER/VAR``).
+    file, where, lines :
+        Where the config came from, for error messages.
+    log : callable, optional
+        Where diagnostics go (default: stderr).
+    seed : int
+        The mission's random seed (apps derive their generators from it).
+    run_dir : str, optional
+        The run's output directory (logs, results).
+
+    Raises
+    ------
+    ConfigError
+        An invalid config or remap.
+    """
+
+    def __init__(self, app_cls: type[App], *, transport, community: str,
+                 instance: str | None = None, clock: Clock | None = None,
+                 config: Mapping[str, Any] | None = None,
+                 remap: Mapping[str, str] | None = None, file: str | None = None,
+                 where: str = "config", lines: Mapping[str, int] | None = None,
+                 log: Callable[[str], None] | None = None, seed: int = 0,
+                 run_dir: str | None = None):
+        self.app_cls = app_cls
+        self.transport = transport
+        self.community = keys.check_community(community)
+        self.instance = instance or app_cls.NAME
+        keys.check_variable(self.instance)
+        self.clock = clock or RealClock()
+        self.config = resolve(app_cls.param_list(), config, where=where, file=file, lines=lines)
+        self.remap = dict(remap or {})
+        check_remap(app_cls, self.remap, self.community, file=file, lines=lines)
+        self.log = log or (lambda line: print(line, file=sys.stderr, flush=True))
+        self.status_var = f"{self.instance.upper()}_STATUS"
+        self.seed = int(seed)
+        self.run_dir = run_dir
+
+        self._inbox: collections.deque = collections.deque()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self.exit_code = 0
+        self.exit_reason = ""
+        self._subs: list = []
+        self._sub_names: dict[str, str] = {}    # bus key -> declared name (exact subs)
+        self._sub_types: dict[str, str | None] = {}
+        self._pattern_types: list[tuple[Callable[[str], bool], str | None]] = []
+        self._pubs: dict[str, Callable[[bytes], None]] = {}
+        self._pub_keys: dict[str, str] = {}
+        self._types: dict[str, str] = {}        # bus key -> type fixed by first write
+        self._last: dict[str, tuple[str, int]] = {}
+        self._seq: dict[str, int] = collections.defaultdict(int)
+        self.rejections = _Rejections()
+        self.config_warnings: list[str] = []
+        self.mail_in = self.mail_out = 0
+        self.errors = 0
+        self.last_error = ""
+        self._iterations = 0
+        self._started_wall = time.monotonic()
+        self._db_seen = False
+        self._db_lost_at: float | None = None
+        self.app: App | None = None
+
+    # ---- bus plumbing ------------------------------------------------------
+    def _bus_name(self, var: str) -> str:
+        return self.remap.get(var, var)
+
+    def _on_sample(self, key: str, payload: bytes, sender: str | None = None,
+                   wake: bool = False) -> None:
+        # Runs on a transport thread: only queue.
+        self._inbox.append((key, payload, sender, False))
+        if wake:
+            self._wake.set()
+
+    def register(self, sub: Sub) -> None:
+        """Subscribe to ``sub`` and queue the db's current values for it."""
+        target = self._bus_name(sub.var)
+        if keys.is_pattern(target):
+            keyexpr = keys.pattern_key(self.community, target)
+            self._pattern_types.append((keys.keyexpr_matcher(keyexpr), sub.type))
+        else:
+            keyexpr = keys.var_key(self.community, target)
+            self._sub_names[keyexpr] = sub.var
+            self._sub_types[keyexpr] = sub.type
+        wake = sub.wake
+        self._subs.append(self.transport.subscribe(
+            keyexpr, lambda k, p, s=None: self._on_sample(k, p, s, wake)))
+        try:
+            for key, payload in self.transport.get(keyexpr, timeout=2.0):
+                self._inbox.append((key, payload, None, True))
+        except Exception as exc:  # the db may not be up yet: live mail still flows
+            self.config_warnings.append(f"no current values for {sub.var}: {exc}")
+
+    def _local_name(self, key: str) -> str:
+        name = self._sub_names.get(key)
+        if name is not None:
+            return name
+        community, var = keys.key_var(key)
+        return var if community == self.community else f"{community}/{var}"
+
+    def _expected_type(self, key: str) -> str | None:
+        if key in self._sub_types:
+            return self._sub_types[key]
+        for matches, typ in self._pattern_types:
+            if typ is not None and matches(key):
+                return typ
+        return None
+
+    def _drain(self) -> list[Mail]:
+        mail = []
+        inbox = self._inbox
+        max_bytes = self.config["max_payload"]
+        while inbox:
+            key, payload, sender, initial = inbox.popleft()
+            try:
+                name = self._local_name(key)
+            except Exception:
+                self.rejections.add(sender or "unknown", key, "not a uvms variable key")
+                continue
+            try:
+                msg = messages.decode(payload, max_bytes=max_bytes)
+            except MessageError as exc:
+                self.rejections.add(exc.source or sender or "unknown", name, exc.reason)
+                continue
+            source = msg.source or sender or "unknown"
+            last = self._last.get(key)
+            if last is not None and (initial or last == (source, msg.seq)) and msg.seq:
+                continue  # a value we already delivered (query reply racing live mail)
+            expected = self._expected_type(key)
+            known = self._types.get(key)
+            if known is not None and msg.type != known:
+                self.rejections.add(source, name, f"type {msg.type}, but {name} is {known} "
+                                    "(fixed by its first write)")
+                continue
+            if expected is not None and msg.type != expected:
+                self.rejections.add(source, name, f"type {msg.type}, expected {expected}")
+                continue
+            self._types.setdefault(key, msg.type)
+            self._last[key] = (source, msg.seq)
+            mail.append(Mail(name, msg.type, msg.value, msg.time, source, msg.seq, key, initial))
+        self.mail_in += len(mail)
+        return mail
+
+    def notify(self, var: str, value: Any, type: str | None = None) -> None:
+        key = self._pub_keys.get(var)
+        if key is None:
+            key = self._pub_keys[var] = keys.var_key(self.community, self._bus_name(var))
+        tname = type or messages.type_of(value)
+        value = messages.coerce(tname, value)
+        known = self._types.setdefault(key, tname)
+        if known != tname:
+            raise TypeConflictError(f"cannot publish type {tname}: the variable is {known}",
+                                    variable=var, source=self.instance)
+        self._seq[key] += 1
+        payload = messages.encode(tname, value, time=self.clock.now(),
+                                  source=self.instance, seq=self._seq[key])
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.transport.publisher(key)
+        pub(payload)
+        self.mail_out += 1
+
+    # ---- lifecycle -----------------------------------------------------------
+    def stop(self, code: int = 0, reason: str = "") -> None:
+        if not self._stop.is_set():
+            self.exit_code, self.exit_reason = code, reason
+        self._stop.set()
+        self._wake.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def _guard(self, where: str, fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception as exc:
+            self.errors += 1
+            self.last_error = f"{where}: {type(exc).__name__}: {exc}"
+            self.log(f"{self.instance}: error in {where}: {exc}\n"
+                     + "".join(traceback.format_exception(exc)[-3:]).rstrip())
+
+    def _on_db_token(self, key: str, alive: bool) -> None:
+        if alive:
+            self._db_seen, self._db_lost_at = True, None
+        else:
+            self._db_lost_at = time.monotonic()
+
+    def start(self) -> App:
+        """Create the app, announce it, register its mail and run on_startup."""
+        self.app = self.app_cls(self)
+        self._token = self.transport.token(keys.live_key(self.community, self.instance))
+        if self.config["db_timeout"] > 0:
+            self._db_watch = self.transport.watch_tokens(
+                keys.live_key(self.community, "db"), self._on_db_token)
+        for sub in self.app_cls.SUBSCRIBES:
+            self.register(sub)
+        self._guard("on_startup", self.app.on_startup, self.config)
+        return self.app
+
+    def _db_gone(self) -> bool:
+        limit = self.config["db_timeout"]
+        if limit <= 0 or self._db_lost_at is None:
+            return False
+        return time.monotonic() - self._db_lost_at > limit
+
+    def status(self) -> messages.Status:
+        elapsed = max(self.clock.now() - self._window_start, 1e-9)
+        rate = self._window_iters / elapsed
+        return messages.Status(
+            app=self.instance, kind=self.app_cls.NAME,
+            uptime=time.monotonic() - self._started_wall,
+            tick_hz=round(rate, 3), app_tick=self.config["app_tick"],
+            mail_in=self.mail_in, mail_out=self.mail_out,
+            rejected=self.rejections.count, rejections=self.rejections.by_source,
+            config_warnings=list(self.config_warnings), last_error=self.last_error,
+            errors=self.errors, params=dict(self.config),
+            extra=self.app.status_extra() if self.app else {})
+
+    def _publish_status(self) -> None:
+        self.notify(self.status_var, self.status(), "status")
+        self._window_start = self.clock.now()
+        self._window_iters = 0
+
+    def run(self) -> int:
+        """Run until stopped; returns the exit code."""
+        if self.app is None:
+            self.start()
+        clock, app = self.clock, self.app
+        period = 1.0 / self.config["app_tick"]
+        mail_mode = self.config["mode"] == "mail"
+        status_period = self.config["status_period"]
+        now = clock.now()
+        next_tick = now + period
+        next_status = now
+        self._window_start, self._window_iters = now, 0
+        try:
+            while not self._stop.is_set():
+                woken = clock.wait(next_tick, self._wake)
+                if self._stop.is_set():
+                    break
+                if woken:
+                    self._wake.clear()
+                mail = self._drain()
+                if mail:
+                    self._guard("on_new_mail", app.on_new_mail, mail)
+                now = clock.now()
+                if now >= next_tick or (mail_mode and woken):
+                    self._guard("iterate", app.iterate)
+                    self._iterations += 1
+                    self._window_iters += 1
+                    if now >= next_tick:
+                        next_tick += period
+                        if next_tick < now:        # fell behind: skip, never burst
+                            next_tick = now + period
+                if now >= next_status:
+                    self._guard("status", self._publish_status)
+                    next_status = now + status_period
+                if self._db_gone():
+                    self.stop(3, "lost the db")
+        finally:
+            self._guard("on_shutdown", app.on_shutdown)
+            if self.exit_reason:
+                self.log(f"{self.instance}: stopping: {self.exit_reason}")
+            self.close()
+        return self.exit_code
+
+    def close(self) -> None:
+        for h in self._subs:
+            try:
+                h.close()
+            except Exception:
+                pass
+        self._subs.clear()

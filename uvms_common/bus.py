@@ -1,0 +1,237 @@
+"""Bus keys and the transport interface (no zenoh here).
+
+Keys
+----
+* variable ``VAR`` of community ``C``: ``uvms/C/VAR``;
+* a qualified name ``OTHER/VAR`` names a variable of another community;
+* an app's liveliness token: ``uvms/C/@live/INSTANCE``.
+
+Registration patterns are MOOS-style globs over variable names: ``NAV_*``,
+``*_STATUS``, ``*``.  They become Zenoh key expressions (``*`` inside a name
+is Zenoh's ``$*``).
+
+A :class:`Transport` carries bytes between keys.  ``apps.bus`` implements it
+over Zenoh; :class:`InMemoryHub` implements it inside one process, for the
+in-process runs and for unit tests of the app anatomy.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+from typing import Callable, Protocol
+
+from .errors import ArgumentError
+
+PREFIX = "uvms"
+_NAME = re.compile(r"^[A-Za-z0-9_]+$")
+_PATTERN = re.compile(r"^[A-Za-z0-9_*]+$")
+_COMMUNITY = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+def check_community(community: str) -> str:
+    if not isinstance(community, str) or not _COMMUNITY.match(community):
+        raise ArgumentError(f"community: {community!r} is not a valid community name "
+                            "(letters, digits, _ and -)")
+    return community
+
+
+def check_variable(name: str) -> str:
+    """Return ``name`` if it is a valid variable name (``[A-Za-z0-9_]+``)."""
+    if not isinstance(name, str) or not _NAME.match(name):
+        raise ArgumentError(f"variable {name!r}: names use letters, digits and _ only")
+    return name
+
+
+def _split(community: str, name: str) -> tuple[str, str]:
+    if "/" in name:
+        community, name = name.split("/", 1)
+    return check_community(community), name
+
+
+def var_key(community: str, name: str) -> str:
+    """Zenoh key of variable ``name`` (or ``OTHER/name``) in ``community``."""
+    community, name = _split(community, name)
+    return f"{PREFIX}/{community}/{check_variable(name)}"
+
+
+def pattern_key(community: str, pattern: str) -> str:
+    """Zenoh key expression of a glob over variable names."""
+    community, pattern = _split(community, pattern)
+    if not _PATTERN.match(pattern):
+        raise ArgumentError(f"pattern {pattern!r}: use letters, digits, _ and *")
+    if pattern == "*":
+        chunk = "*"
+    else:
+        chunk = re.sub(r"\*+", "$*", pattern)
+    return f"{PREFIX}/{community}/{chunk}"
+
+
+def key_var(key: str) -> tuple[str, str]:
+    """(community, variable) of a variable key."""
+    parts = key.split("/")
+    if len(parts) != 3 or parts[0] != PREFIX:
+        raise ArgumentError(f"key {key!r} is not a uvms variable key")
+    return parts[1], parts[2]
+
+
+def live_key(community: str, instance: str = "*") -> str:
+    """Key of an app's liveliness token (``*`` for all apps)."""
+    return f"{PREFIX}/{check_community(community)}/@live/{instance}"
+
+
+def is_pattern(name: str) -> bool:
+    return "*" in name
+
+
+# --------------------------------------------------------------------------
+class Handle(Protocol):
+    def close(self) -> None: ...
+
+
+class Transport(Protocol):
+    """What an app needs from a bus.  Callbacks may run on any thread."""
+
+    def publisher(self, key: str) -> Callable[[bytes], None]: ...
+
+    def subscribe(self, keyexpr: str, callback: Callable[[str, bytes], None]) -> Handle: ...
+
+    def get(self, keyexpr: str, timeout: float) -> list[tuple[str, bytes]]: ...
+
+    def token(self, keyexpr: str) -> Handle: ...
+
+    def watch_tokens(self, keyexpr: str, callback: Callable[[str, bool], None]) -> Handle: ...
+
+    def close(self) -> None: ...
+
+
+def keyexpr_matcher(keyexpr: str) -> Callable[[str], bool]:
+    """A predicate equal to Zenoh's matching for the subset uvms uses:
+    ``**`` (any number of chunks), ``*`` (one chunk) and ``$*`` (inside a chunk).
+    As in Zenoh, wildcards never match a verbatim chunk (one starting with ``@``).
+    """
+    pattern = keyexpr.split("/")
+    chunk_rx = [None if c in ("*", "**") else
+                re.compile("^" + "[^/]*".join(re.escape(p) for p in c.split("$*")) + "$")
+                for c in pattern]
+
+    def match(i: int, key: list[str], j: int) -> bool:
+        if i == len(pattern):
+            return j == len(key)
+        c = pattern[i]
+        if c == "**":
+            return any(match(i + 1, key, k) for k in range(j, len(key) + 1)
+                       if all(not x.startswith("@") for x in key[j:k]))
+        if j == len(key):
+            return False
+        if c == "*":
+            return not key[j].startswith("@") and match(i + 1, key, j + 1)
+        return bool(chunk_rx[i].match(key[j])) and match(i + 1, key, j + 1)
+
+    return lambda key: match(0, key.split("/"), 0)
+
+
+class _Sub:
+    def __init__(self, hub: "InMemoryHub", matches, cb):
+        self.hub, self.matches, self.cb = hub, matches, cb
+
+    def close(self):
+        with self.hub._lock:
+            if self in self.hub._subs:
+                self.hub._subs.remove(self)
+
+
+class _Token:
+    def __init__(self, hub: "InMemoryHub", key: str):
+        self.hub, self.key = hub, key
+
+    def close(self):
+        self.hub._set_token(self.key, False)
+
+
+class InMemoryHub:
+    """A bus inside one process: routes puts to matching subscribers and, like
+    the db, keeps the latest payload of every key for ``get``.
+
+    Delivery is synchronous, on the publisher's thread.
+    """
+
+    def __init__(self):
+        self._lock = threading.RLock()
+        self._subs: list[_Sub] = []
+        self._latest: dict[str, bytes] = {}
+        self._tokens: set[str] = set()
+        self._token_watchers: list[_Sub] = []
+
+    def transport(self) -> "InMemoryTransport":
+        return InMemoryTransport(self)
+
+    def _put(self, key: str, payload: bytes):
+        with self._lock:
+            self._latest[key] = payload
+            subs = [s for s in self._subs if s.matches(key)]
+        for s in subs:
+            s.cb(key, payload)
+
+    def _set_token(self, key: str, alive: bool):
+        with self._lock:
+            if alive:
+                self._tokens.add(key)
+            else:
+                self._tokens.discard(key)
+            watchers = [w for w in self._token_watchers if w.matches(key)]
+        for w in watchers:
+            w.cb(key, alive)
+
+
+class InMemoryTransport:
+    """One app's view of an :class:`InMemoryHub`."""
+
+    def __init__(self, hub: InMemoryHub):
+        self.hub = hub
+        self._handles: list = []
+
+    def publisher(self, key: str):
+        return lambda payload: self.hub._put(key, payload)
+
+    def subscribe(self, keyexpr, callback):
+        sub = _Sub(self.hub, keyexpr_matcher(keyexpr), callback)
+        with self.hub._lock:
+            self.hub._subs.append(sub)
+        self._handles.append(sub)
+        return sub
+
+    def get(self, keyexpr, timeout=1.0):
+        matches = keyexpr_matcher(keyexpr)
+        with self.hub._lock:
+            return [(k, v) for k, v in self.hub._latest.items() if matches(k)]
+
+    def token(self, keyexpr):
+        self.hub._set_token(keyexpr, True)
+        tok = _Token(self.hub, keyexpr)
+        self._handles.append(tok)
+        return tok
+
+    def watch_tokens(self, keyexpr, callback):
+        sub = _Sub(self.hub, keyexpr_matcher(keyexpr), callback)
+        with self.hub._lock:
+            self.hub._token_watchers.append(sub)
+            current = [k for k in self.hub._tokens if sub.matches(k)]
+        for k in current:
+            callback(k, True)
+        return _WatchHandle(self.hub, sub)
+
+    def close(self):
+        for h in self._handles:
+            h.close()
+        self._handles.clear()
+
+
+class _WatchHandle:
+    def __init__(self, hub, sub):
+        self.hub, self.sub = hub, sub
+
+    def close(self):
+        with self.hub._lock:
+            if self.sub in self.hub._token_watchers:
+                self.hub._token_watchers.remove(self.sub)

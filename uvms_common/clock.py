@@ -1,0 +1,114 @@
+"""Clocks: every app reads time through one of these, never from ``time`` directly.
+
+* :class:`RealClock`: wall-clock seconds since the Unix epoch (like MOOSTime).
+* :class:`WarpClock`: time runs ``warp`` times faster than the wall clock, as
+  with MOOSTimeWarp.  All processes of one mission share an ``epoch`` (passed
+  by ``uvms launch``) so their clocks agree.
+
+A clock's :meth:`wait` sleeps until a clock time, or until an event is set;
+under warp the real sleep is ``1/warp`` of the clock interval.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+from typing import Callable
+
+from .errors import ArgumentError
+
+
+class Clock:
+    """Interface of every clock."""
+
+    #: the ``clock`` mode name used in mission files
+    mode = "abstract"
+    warp = 1.0
+
+    def now(self) -> float:
+        raise NotImplementedError
+
+    def wait(self, until: float, event: threading.Event | None = None) -> bool:
+        """Sleep until clock time ``until`` or until ``event`` is set.
+
+        Returns
+        -------
+        bool
+            True if ``event`` was set.
+        """
+        raise NotImplementedError
+
+
+@dataclass
+class RealClock(Clock):
+    """Wall-clock time (s since the Unix epoch)."""
+
+    mode = "realtime"
+
+    def now(self) -> float:
+        return time.time()
+
+    def wait(self, until: float, event: threading.Event | None = None) -> bool:
+        delay = until - time.time()
+        if event is None:
+            if delay > 0:
+                time.sleep(delay)
+            return False
+        return event.wait(max(delay, 0.0))
+
+
+class WarpClock(Clock):
+    """Time warp: ``now = epoch + warp * (wall - epoch)``.
+
+    Parameters
+    ----------
+    warp : float
+        Speed-up factor, > 0 (1 behaves as :class:`RealClock`).
+    epoch : float, optional
+        Wall time (s since the Unix epoch) at which warped and wall time
+        coincide.  Processes of one mission must share it.
+    wall : callable, optional
+        Source of wall time, for tests.
+    """
+
+    mode = "warp"
+
+    def __init__(self, warp: float, epoch: float | None = None,
+                 wall: Callable[[], float] = time.time):
+        if not warp > 0:
+            raise ArgumentError(f"warp: must be > 0, got {warp}")
+        self.warp = float(warp)
+        self._wall = wall
+        self.epoch = float(epoch) if epoch is not None else wall()
+
+    def now(self) -> float:
+        return self.epoch + self.warp * (self._wall() - self.epoch)
+
+    def wait(self, until: float, event: threading.Event | None = None) -> bool:
+        delay = (until - self.now()) / self.warp
+        if event is None:
+            if delay > 0:
+                time.sleep(delay)
+            return False
+        return event.wait(max(delay, 0.0))
+
+
+def make_clock(mode: str, *, warp: float = 1.0, epoch: float | None = None) -> Clock:
+    """Build the clock a mission's ``clock`` setting names.
+
+    Raises
+    ------
+    ArgumentError
+        An unknown mode.
+    """
+    factory = _CLOCKS.get(mode)
+    if factory is None:
+        raise ArgumentError(f"clock: unknown mode {mode!r}; known: {', '.join(_CLOCKS)}")
+    return factory(warp, epoch)
+
+
+_CLOCKS: dict[str, Callable[[float, float | None], Clock]] = {
+    "realtime": lambda warp, epoch: RealClock(),
+    "warp": lambda warp, epoch: WarpClock(warp, epoch),
+}
