@@ -17,6 +17,7 @@ APPS: dict[str, str] = {
     "counter": "apps.demo.app:Counter",
     "relay": "apps.demo.app:Relay",
     "timer": "apps.demo.app:Timer",
+    "watch": "apps.demo.app:Watch",
 }
 
 

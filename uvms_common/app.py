@@ -299,6 +299,7 @@ class AppRuntime:
         self.errors = 0
         self.last_error = ""
         self._iterations = 0
+        self._window_iters = 0
         self._started_wall = time.monotonic()
         self._db_seen = False
         self._db_lost_at: float | None = None
@@ -438,7 +439,13 @@ class AppRuntime:
                 keys.live_key(self.community, "db"), self._on_db_token)
         for sub in self.app_cls.SUBSCRIBES:
             self.register(sub)
-        self._guard("on_startup", self.app.on_startup, self.config)
+        self._window_start = self.clock.now()
+        try:
+            self.app.on_startup(self.config)
+        except Exception as exc:
+            self.last_error = f"on_startup: {type(exc).__name__}: {exc}"
+            self.log("".join(traceback.format_exception(exc)).rstrip())
+            self.stop(1, f"on_startup failed: {exc}")
         return self.app
 
     def _db_gone(self) -> bool:
@@ -465,11 +472,24 @@ class AppRuntime:
         self._window_start = self.clock.now()
         self._window_iters = 0
 
+    def poll(self) -> list[Mail]:
+        """Deliver the queued mail to ``on_new_mail``; returns it."""
+        mail = self._drain()
+        if mail:
+            self._guard("on_new_mail", self.app.on_new_mail, mail)
+        return mail
+
+    def tick(self) -> None:
+        """Run ``iterate`` once."""
+        self._guard("iterate", self.app.iterate)
+        self._iterations += 1
+        self._window_iters += 1
+
     def run(self) -> int:
-        """Run until stopped; returns the exit code."""
+        """Run until stopped (MOOS's Run loop); returns the exit code."""
         if self.app is None:
             self.start()
-        clock, app = self.clock, self.app
+        clock = self.clock
         period = 1.0 / self.config["app_tick"]
         mail_mode = self.config["mode"] == "mail"
         status_period = self.config["status_period"]
@@ -484,14 +504,10 @@ class AppRuntime:
                     break
                 if woken:
                     self._wake.clear()
-                mail = self._drain()
-                if mail:
-                    self._guard("on_new_mail", app.on_new_mail, mail)
+                self.poll()
                 now = clock.now()
                 if now >= next_tick or (mail_mode and woken):
-                    self._guard("iterate", app.iterate)
-                    self._iterations += 1
-                    self._window_iters += 1
+                    self.tick()
                     if now >= next_tick:
                         next_tick += period
                         if next_tick < now:        # fell behind: skip, never burst
@@ -502,7 +518,8 @@ class AppRuntime:
                 if self._db_gone():
                     self.stop(3, "lost the db")
         finally:
-            self._guard("on_shutdown", app.on_shutdown)
+            self.poll()  # what arrived before the stop is still delivered
+            self._guard("on_shutdown", self.app.on_shutdown)
             if self.exit_reason:
                 self.log(f"{self.instance}: stopping: {self.exit_reason}")
             self.close()

@@ -70,3 +70,23 @@ class Timer(App):
             self.done = True
             self.notify("MISSION_PHASE", "complete")
             self.notify("MISSION_COMPLETE", 1.0)
+
+
+class Watch(App):
+    NAME = "watch"
+    DESCRIPTION = "registers for variable globs and publishes how much mail of each it received"
+    PARAMS = (Param("patterns", list, ["*"], item=str, help="globs to register, e.g. NAV_*"),)
+    PUBLISHES = (Pub("WATCH_SEEN", "string", "JSON object: variable -> mail count"),)
+
+    def on_startup(self, config):
+        self.seen: dict[str, int] = {}
+        for pattern in config["patterns"]:
+            self.register(pattern)
+
+    def on_new_mail(self, mail):
+        for m in mail:
+            self.seen[m.name] = self.seen.get(m.name, 0) + 1
+
+    def iterate(self):
+        import json
+        self.notify("WATCH_SEEN", json.dumps(self.seen, sort_keys=True))

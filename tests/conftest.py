@@ -1,0 +1,97 @@
+"""Shared fixtures: free loopback ports, process helpers and deadline waits."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+UVMS = [sys.executable, "-m", "apps.cli"]
+
+
+def wait_for(condition, timeout: float = 10.0, interval: float = 0.02, what: str = "condition"):
+    """Poll ``condition`` until it returns a truthy value; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    last = None
+    while time.monotonic() < deadline:
+        last = condition()
+        if last:
+            return last
+        time.sleep(interval)
+    raise AssertionError(f"timed out after {timeout:g} s waiting for {what} (last: {last!r})")
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def pids_with(*needles: str) -> list[int]:
+    """Pids of live processes whose command line contains every needle."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().split()[2]
+        except OSError:
+            continue
+        if state != "Z" and all(n in cmd for n in needles):
+            out.append(int(d.name))
+    return out
+
+
+class Procs:
+    """Starts uvms processes and makes sure none outlives the test."""
+
+    def __init__(self, tmp: Path):
+        self.tmp = tmp
+        self.started: list[subprocess.Popen] = []
+
+    def start(self, *args: str, log: str | None = None, **kw) -> subprocess.Popen:
+        out = open(self.tmp / (log or f"proc{len(self.started)}.log"), "w")
+        p = subprocess.Popen([*UVMS, *args], stdout=out, stderr=subprocess.STDOUT,
+                             stdin=subprocess.DEVNULL, cwd=ROOT, **kw)
+        self.started.append(p)
+        return p
+
+    def run(self, *args: str, timeout: float = 30.0, **kw) -> subprocess.CompletedProcess:
+        return subprocess.run([*UVMS, *args], capture_output=True, text=True, cwd=ROOT,
+                              timeout=timeout, stdin=subprocess.DEVNULL, **kw)
+
+    def stop_all(self):
+        for p in self.started:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        for p in self.started:
+            try:
+                p.wait(5)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(2)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    yield ps
+    ps.stop_all()
+
+
+@pytest.fixture
+def port():
+    return free_port()
+
+
+def write_mission(path: Path, text: str) -> Path:
+    path.write_text(text)
+    return path

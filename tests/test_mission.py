@@ -1,0 +1,120 @@
+"""Mission files: validation errors name file, line and key; nothing runs."""
+
+from __future__ import annotations
+
+import textwrap
+
+import pytest
+
+from apps.registry import app_class
+from uvms_common.errors import ConfigError
+from uvms_common.mission import load_mission
+
+GOOD = """\
+mission: t
+global:
+  community: t
+  port: 17000
+  logger: false
+processes:
+  - app: relay
+    remap: {IN: COUNT}
+    config:
+      gain: 2.0
+  - app: counter
+"""
+
+# (name, file text, expected line, expected key fragment, message fragment)
+BAD = [
+    ("yaml error", "global:\n  port: [1, 2\nprocesses: []\n", 3, None, "YAML error"),
+    ("unknown app", GOOD.replace("app: counter", "app: countr"), 11, "processes[1].app",
+     "unknown app 'countr'"),
+    ("unknown key", GOOD.replace("gain: 2.0", "gain: 2.0\n      gian: 3"), 11,
+     "processes[0].config.gian", "unknown parameter"),
+    ("wrong type", GOOD.replace("gain: 2.0", "gain: lots"), 10, "processes[0].config.gain",
+     "expected a number"),
+    ("out of range", GOOD.replace("port: 17000", "port: 99999"), 4, "global.port",
+     "above the maximum"),
+    ("unknown global", GOOD.replace("logger: false", "logger: false\n  colour: red"), 6,
+     "global.colour", "unknown parameter"),
+    ("bad remap", GOOD.replace("{IN: COUNT}", "{INN: COUNT}"), 8, "processes[0].remap.INN",
+     "not a variable relay"),
+    ("top level", GOOD + "extras: 1\n", 12, "extras", "unknown top-level key"),
+    ("process not a mapping", GOOD + "  - relay\n", 12, "processes[2]", "mapping"),
+]
+
+
+@pytest.mark.parametrize("name, text, line, key, fragment", BAD, ids=[b[0] for b in BAD])
+def test_invalid_mission_names_file_line_and_key(tmp_path, name, text, line, key, fragment):
+    path = tmp_path / "m.yaml"
+    path.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_mission(path, app_lookup=app_class)
+    err = info.value
+    assert err.file == str(path) and err.line == line and fragment in str(err)
+    if key:
+        assert err.key == key
+    assert str(err).startswith(f"{path}:{line}: ")
+
+
+def test_good_mission_resolves_defaults_and_adds_logger(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(GOOD.replace("logger: false", "logger: true"))
+    m = load_mission(path, app_lookup=app_class)
+    assert [p.name for p in m.processes] == ["logger", "relay", "counter"]
+    relay = m.process("relay")
+    assert relay.config["gain"] == 2.0 and relay.config["app_tick"] == 10.0
+    assert relay.config["mode"] == "mail"  # the relay's own default
+    assert m.settings["clock"] == "realtime"
+
+
+@pytest.mark.parametrize("override, check", [
+    ("relay.gain=5", lambda m: m.process("relay").config["gain"] == 5.0),
+    ("global.port=17001", lambda m: m.settings["port"] == 17001),
+    ("counter.step=0.5", lambda m: m.process("counter").config["step"] == 0.5),
+])
+def test_overrides(tmp_path, override, check):
+    path = tmp_path / "m.yaml"
+    path.write_text(GOOD)
+    assert check(load_mission(path, overrides=[override], app_lookup=app_class))
+
+
+@pytest.mark.parametrize("override, fragment", [
+    ("relay.gain=fast", "expected a number"),
+    ("nobody.gain=1", "no process named 'nobody'"),
+    ("relaygain=1", "expected APP.PARAM=VALUE"),
+    ("relay.nope=1", "unknown parameter"),
+])
+def test_bad_overrides(tmp_path, override, fragment):
+    path = tmp_path / "m.yaml"
+    path.write_text(GOOD)
+    with pytest.raises(ConfigError, match=fragment):
+        load_mission(path, overrides=[override], app_lookup=app_class)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_mission(tmp_path / "none.yaml", app_lookup=app_class)
+
+
+@pytest.mark.parametrize("name, text, line, key, fragment",
+                         [b for b in BAD if b[0] in ("yaml error", "unknown app", "unknown key",
+                                                     "wrong type")],
+                         ids=["yaml error", "unknown app", "unknown key", "wrong type"])
+def test_cli_validate_and_launch_exit_2(procs, tmp_path, name, text, line, key, fragment):
+    path = tmp_path / "bad.yaml"
+    path.write_text(text)
+    for cmd in (["validate", str(path)], ["launch", str(path), "--out", str(tmp_path / "run")]):
+        r = procs.run(*cmd)
+        assert r.returncode == 2, r.stderr
+        assert f"{path}:{line}:" in r.stderr and fragment in r.stderr
+        if key:
+            assert key in r.stderr
+    assert not (tmp_path / "run").exists()  # launch started nothing
+
+
+def test_shipped_missions_validate(procs):
+    from tests.conftest import ROOT
+    for path in sorted((ROOT / "missions").glob("*.yaml")):
+        r = procs.run("validate", str(path))
+        assert r.returncode == 0, f"{path}: {r.stderr}"
