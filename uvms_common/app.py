@@ -220,11 +220,19 @@ class _Rejections:
     count: int = 0
     by_source: dict = dataclasses.field(default_factory=dict)
 
+    #: how many recent distinct reasons each source keeps
+    KEEP = 5
+
     def add(self, source: str, variable: str, reason: str) -> None:
         self.count += 1
-        entry = self.by_source.setdefault(source, {"count": 0, "reason": ""})
+        entry = self.by_source.setdefault(source, {"count": 0, "reason": "", "recent": []})
         entry["count"] += 1
-        entry["reason"] = f"{variable}: {reason}"
+        entry["reason"] = text = f"{variable}: {reason}"
+        recent = entry["recent"]
+        if text in recent:
+            recent.remove(text)
+        recent.append(text)
+        del recent[:-self.KEEP]
 
 
 class AppRuntime:

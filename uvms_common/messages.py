@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Annotated, Any, Union
+from typing import Annotated, Any
 
 import msgspec
 
@@ -130,8 +130,8 @@ class Status(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     mail_in: int
     mail_out: int
     rejected: int
-    #: per source: {"count": n, "reason": last reason}
-    rejections: dict[str, dict[str, Union[int, str]]] = {}
+    #: per source: {"count": n, "reason": last reason, "recent": last distinct reasons}
+    rejections: dict[str, dict[str, Any]] = {}
     config_warnings: list[str] = []
     last_error: str = ""
     errors: int = 0
