@@ -254,3 +254,50 @@ def test_two_dbs_bridged(procs, tmp_path):
 def test_scope_tools_report_a_missing_db_clearly(procs):
     r = procs.run("scope", "--once", "--port", str(free_port()), timeout=60)
     assert r.returncode == 1 and "cannot open the bus" in r.stderr
+
+
+def test_live_scope_refreshes_and_ps_lists_apps(launched, procs, port, tmp_path):
+    p, client, path, out = launched()
+    scope = procs.start("scope", "--port", str(port), "--community", "it", "IN", "OUT",
+                        "--interval", "0.1", log="scope.log")
+    screen = tmp_path / "scope.log"
+    wait_for(lambda: "(no variables)" in screen.read_text() or "VARIABLE" in screen.read_text(),
+             20, what="first scope screen")
+    assert procs.run("poke", "--port", str(port), "--community", "it", "IN=3").returncode == 0
+
+    def last_screen():
+        text = screen.read_text().split("\x1b[H\x1b[2J")[-1]
+        rows = {ln.split()[0]: ln.split() for ln in text.splitlines()[3:] if ln.strip()}
+        return rows if "OUT" in rows else None
+    rows = wait_for(last_screen, 20, what="scope to show OUT")
+    assert rows["OUT"][1:3] == ["6", "relay"] and rows["IN"][1:3] == ["3", "poke"]
+    scope.send_signal(signal.SIGINT)
+    assert scope.wait(10) == 0
+
+    def ps_rows():
+        r = procs.run("ps", "--port", str(port), "--community", "it")
+        rows = {ln.split()[0]: ln for ln in r.stdout.splitlines()[1:]}
+        return rows if {"db", "relay", "watch"} <= set(rows) and "no status" not in r.stdout \
+            else None
+    rows = wait_for(ps_rows, 20, what="ps to list every app with its status")
+    assert " Hz" in rows["relay"] and "relay" in rows["relay"]
+
+
+def test_warp_clock_mission_runs_on_warped_time(procs, tmp_path, port):
+    from uvms_common.mcaplog import read_log
+    path = tmp_path / "warp.yaml"
+    path.write_text(textwrap.dedent(f"""\
+        global: {{community: wp, port: {port}, clock: warp, time_warp: 20.0, logger: true,
+                  startup_timeout: 30}}
+        processes:
+          - app: timer
+            config: {{duration: 40.0}}
+        """))
+    r = procs.run("launch", str(path), "--out", str(tmp_path / "run"), timeout=120)
+    assert r.returncode == 0, r.stdout
+    assert "MISSION_COMPLETE" in r.stdout
+    # Bus time advanced 20 times faster than the logger's wall clock.
+    recs = [rec for rec in read_log(tmp_path / "run" / "log.mcap") if rec.variable == "DB_TIME"]
+    assert len(recs) >= 3
+    ratio = (recs[-1].time - recs[0].time) / (recs[-1].wall_time - recs[0].wall_time)
+    assert ratio == pytest.approx(20.0, rel=0.2)
