@@ -81,7 +81,7 @@ def cmd_db(args) -> int:
                                        opts=BusOptions(args.community, args.port, args.connect))
     if args.listen:
         runtime.config["listen"] = list(runtime.config["listen"]) + args.listen
-    return run_process(runtime, endpoints)
+    _exit_now(run_process(runtime, endpoints))
 
 
 def cmd_app(args) -> int:
@@ -96,7 +96,15 @@ def cmd_app(args) -> int:
     runtime, endpoints = build_runtime(args.name, mission_file=args.mission,
                                        instance=args.instance, overrides=args.overrides,
                                        opts=BusOptions(args.community, args.port, args.connect))
-    return run_process(runtime, endpoints)
+    _exit_now(run_process(runtime, endpoints))
+
+
+def _exit_now(code: int) -> None:
+    """End an app process at once: zenoh's threads must not hold up the exit
+    (a process that lingers after its db or launcher died is an orphan)."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 def cmd_apps(args) -> int:

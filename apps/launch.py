@@ -54,6 +54,25 @@ class Child:
     exit_codes: list[int] = field(default_factory=list)
 
 
+class _Flag:
+    """A stop flag safe to set from a signal handler (an Event takes a lock,
+    and the handler may interrupt the main thread while it holds it)."""
+
+    def __init__(self):
+        self._set = False
+
+    def set(self) -> None:
+        self._set = True
+
+    def is_set(self) -> bool:
+        return self._set
+
+    def wait(self, timeout: float) -> bool:
+        if not self._set:
+            time.sleep(timeout)
+        return self._set
+
+
 class _Output:
     """Serialises the children's prefixed lines onto one stream."""
 
@@ -99,7 +118,7 @@ class Launcher:
         self.alive: set[str] = set()
         self._alive_lock = threading.Lock()
         self.complete = threading.Event()
-        self.stop_requested = threading.Event()
+        self.stop_requested = _Flag()
         self.transport: bus.ZenohTransport | None = None
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
 

@@ -65,8 +65,20 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:
         pass
 
 
+def _hard_exit_later(code: int, grace: float = 2.0) -> None:
+    """Exit the process after ``grace`` s even if the main thread is stuck
+    (e.g. inside a zenoh call to a dead peer)."""
+    t = threading.Timer(grace, lambda: os._exit(code))
+    t.daemon = True
+    t.start()
+
+
 def _watch_parent(runtime: AppRuntime) -> None:
-    """Stop the runtime when the launcher that started this process is gone."""
+    """Stop, and if need be end, this process when its launcher is gone.
+
+    Runs on its own thread so that it works even while the main thread
+    waits inside a zenoh call.
+    """
     want = os.environ.get(ENV_PARENT)
     if not want:
         return
@@ -76,8 +88,9 @@ def _watch_parent(runtime: AppRuntime) -> None:
         while not runtime.stopping:
             if os.getppid() != want_pid:
                 runtime.stop(4, "lost the launcher")
+                _hard_exit_later(4)
                 return
-            runtime._stop.wait(0.5)
+            runtime._stop.wait(0.25)
     threading.Thread(target=loop, name="parent-watch", daemon=True).start()
 
 
@@ -135,7 +148,12 @@ def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
 
     def on_signal(signum, frame):
-        runtime.stop(0, f"signal {signal.Signals(signum).name}")
+        # No locks in a signal handler: it may interrupt the main thread while
+        # that holds one.  A flag for the run loop, and SIGALRM's default
+        # action (terminate) as a backstop should the loop be stuck.
+        runtime.stop_from_signal(0, f"signal {signal.Signals(signum).name}")
+        signal.signal(signal.SIGALRM, signal.SIG_DFL)
+        signal.alarm(4)
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     _watch_parent(runtime)

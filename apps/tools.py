@@ -161,12 +161,18 @@ def poke(transport, community: str, assignments: Sequence[str], *, type_name: st
             raise ToolError(f"{var}: {exc.reason}") from None
         seq = (before.seq if before else 0) + 1
         payload = messages.encode(tname, value, time=clock(), source="poke", seq=seq)
-        transport.publisher(key)(payload)
+        publish = transport.publisher(key)
         deadline = time.monotonic() + timeout
         after = None
+        resend = 0.0
         while time.monotonic() < deadline:
+            if time.monotonic() >= resend:
+                # Resent until the db confirms: a db that is still starting may
+                # have missed the first copy.  Same seq, so receivers drop repeats.
+                publish(payload)
+                resend = time.monotonic() + 0.5
             row = snapshot(transport, community, [var], timeout=0.5).get(var)
-            if row is not None and row.source == "poke" and row.value == value:
+            if row is not None and row.source == "poke" and row.seq == seq and row.value == value:
                 after = row
                 break
             time.sleep(0.02)

@@ -12,6 +12,7 @@ import subprocess
 import sys
 import textwrap
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -113,8 +114,17 @@ def test_launch_poke_scope_and_plain_zenoh(launched, procs, port):
     wait_for(lambda: (row := client.value("OUT")) and row.value == 8.0, what="relay on plain put")
 
 
+def wait_db(port: int, community: str) -> None:
+    c = Client(port, community)
+    try:
+        wait_for(lambda: c.value("DB_TIME"), 30, what=f"the db on port {port}")
+    finally:
+        c.close()
+
+
 def test_late_joiner_gets_current_value(procs, port, tmp_path):
     procs.start("db", "--port", str(port), "--community", "lj", log="db.log")
+    wait_db(port, "lj")
     r = procs.run("poke", "--port", str(port), "--community", "lj", "IN=4")
     assert r.returncode == 0, r.stderr
     client = Client(port, "lj")
@@ -171,8 +181,13 @@ def test_sigkill_of_launch_leaves_no_process(launched, tmp_path):
     assert len(pids_with(str(path))) >= 3  # db, relay, watch
     p.send_signal(signal.SIGKILL)
     p.wait(5)
-    wait_for(lambda: not pids_with(str(path)), 5.0, interval=0.05,
-             what="every child of the killed launch to exit")
+    try:
+        wait_for(lambda: not pids_with(str(path)), 5.0, interval=0.05,
+                 what="every child of the killed launch to exit")
+    except AssertionError:
+        left = {q: Path(f"/proc/{q}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+                for q in pids_with(str(path))}
+        raise AssertionError(f"still alive 5 s after SIGKILL of launch: {left}") from None
 
 
 def test_respawned_app_comes_back_with_latest_values(launched, procs, port):
@@ -205,11 +220,7 @@ def test_required_process_death_fails_launch_naming_it(launched, procs, port, tm
 def test_process_that_never_comes_up_fails_launch(procs, tmp_path, port):
     # The second db on the same port cannot bind: the launch must say so.
     blocker = procs.start("db", "--port", str(port), "--community", "other", log="blocker.log")
-    c = Client(port, "other")
-    try:
-        wait_for(lambda: c.value("DB_TIME"), 20, what="the blocking db")
-    finally:
-        c.close()
+    wait_db(port, "other")
     path = tmp_path / "m.yaml"
     path.write_text(mission_text(port, "nc").replace("startup_timeout: 30", "startup_timeout: 4"))
     r = procs.run("launch", str(path), "--out", str(tmp_path / "run"), timeout=60)
@@ -231,6 +242,8 @@ def test_two_dbs_bridged(procs, tmp_path):
     procs.start("db", "--port", str(pa), "--community", "vehicle", log="dba.log")
     procs.start("db", "--port", str(pb), "--community", "topside",
                 "--connect", f"tcp/127.0.0.1:{pa}", log="dbb.log")
+    wait_db(pa, "vehicle")
+    wait_db(pb, "topside")
     topside = tmp_path / "topside.yaml"
     topside.write_text(textwrap.dedent(f"""\
         global: {{community: topside, port: {pb}, logger: false}}

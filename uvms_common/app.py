@@ -292,6 +292,7 @@ class AppRuntime:
         self._stop = threading.Event()
         self.exit_code = 0
         self.exit_reason = ""
+        self._signal_stop: tuple[int, str] | None = None
         self._subs: list = []
         self._sub_names: dict[str, str] = {}    # bus key -> declared name (exact subs)
         self._sub_types: dict[str, str | None] = {}
@@ -419,9 +420,13 @@ class AppRuntime:
         self._stop.set()
         self._wake.set()
 
+    def stop_from_signal(self, code: int = 0, reason: str = "") -> None:
+        """Ask the run loop to stop; safe inside a signal handler (takes no lock)."""
+        self._signal_stop = (code, reason)
+
     @property
     def stopping(self) -> bool:
-        return self._stop.is_set()
+        return self._stop.is_set() or self._signal_stop is not None
 
     def _guard(self, where: str, fn, *args) -> None:
         try:
@@ -507,7 +512,10 @@ class AppRuntime:
         self._window_start, self._window_iters = now, 0
         try:
             while not self._stop.is_set():
-                woken = clock.wait(next_tick, self._wake)
+                # Wake at least every 0.2 s of wall time to see a signal's stop.
+                woken = clock.wait(min(next_tick, clock.now() + 0.2 * clock.warp), self._wake)
+                if self._signal_stop is not None:
+                    self.stop(*self._signal_stop)
                 if self._stop.is_set():
                     break
                 if woken:
