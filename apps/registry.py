@@ -18,6 +18,14 @@ APPS: dict[str, str] = {
     "relay": "apps.demo.app:Relay",
     "timer": "apps.demo.app:Timer",
     "watch": "apps.demo.app:Watch",
+    "plant": "sim.plant_app:Plant",
+    "pose_source": "apps.pose_source.app:PoseSourceApp",
+    "estimator": "apps.estimator.app:Estimator",
+    "kinematic_controller": "apps.kinematic_controller.app:KinematicControllerApp",
+    "velocity_controller": "apps.velocity_controller.app:VelocityController",
+    "thruster_allocator": "apps.thruster_allocator.app:ThrusterAllocator",
+    "servo_router": "apps.servo_router.app:ServoRouter",
+    "mission_sequencer": "apps.mission_sequencer.app:MissionSequencer",
 }
 
 

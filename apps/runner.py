@@ -111,7 +111,9 @@ def build_runtime(app_name: str, *, mission_file: str | None, instance: str | No
                 raise ConfigError(f"process {spec.name!r} runs app {spec.app!r}, not {app_name!r}",
                                   file=str(mission.path))
             spec_config, remap, name, file = spec.config, spec.remap, spec.name, str(mission.path)
+        lockstep = mission.lockstep(name)
     else:
+        lockstep = None
         settings = resolve(GLOBAL_PARAMS, {}, where="global")
         spec_config, remap, name, file = {}, {}, instance or app_name, None
         for text in overrides:
@@ -129,11 +131,14 @@ def build_runtime(app_name: str, *, mission_file: str | None, instance: str | No
         if opts.connect:
             spec_config["connect"] = list(opts.connect)
     epoch = os.environ.get(ENV_EPOCH)
-    clock = make_clock(settings["clock"], warp=settings["time_warp"],
-                       epoch=float(epoch) if epoch else None)
+    # Under lockstep only the chain runs on simulated time; the rest (db,
+    # logger) keep the wall clock.
+    mode = settings["clock"] if settings["clock"] != "lockstep" or lockstep else "realtime"
+    clock = make_clock(mode, warp=settings["time_warp"], epoch=float(epoch) if epoch else None)
     runtime = AppRuntime(cls, transport=None, community=settings["community"], instance=name,
                          clock=clock, config=spec_config, remap=remap, file=file,
-                         seed=settings["seed"], run_dir=os.environ.get(ENV_RUN_DIR))
+                         seed=settings["seed"], run_dir=os.environ.get(ENV_RUN_DIR),
+                         lockstep=lockstep)
     return runtime, opts.endpoints(settings)
 
 
@@ -146,6 +151,9 @@ def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     else:
         session = bus.open_session(connect=endpoints)
     runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
+    # Let zenoh's callback threads take the GIL within 0.5 ms of asking (the
+    # default 5 ms would add that much latency to every hop).
+    sys.setswitchinterval(5e-4)
 
     def on_signal(signum, frame):
         # No locks in a signal handler: it may interrupt the main thread while

@@ -420,3 +420,22 @@ class Allocator:
         return Allocation(forces=forces, commands=commands,
                           tau=self.matrix @ forces, scale=scale,
                           saturated=scale < 1.0)
+
+
+def axis_max_thrust(layout: ThrusterLayout | str = "bluerov2", *, curve: T200Curve = T200,
+                    voltage: float = NOMINAL_VOLTAGE) -> np.ndarray:
+    """Largest force (N) or moment (N m) the thrusters give on each axis alone.
+
+    ``max_j = sum_i |T[j, i]| * min(F_forward, F_reverse)``: every thruster
+    pushing its way on axis ``j`` (the smaller of forward and reverse thrust,
+    so the figure holds in both directions).  An axis no thruster acts on
+    (pitch on the standard frame) gets 0.  This is the "1" of the normalised
+    generalised force the paper's velocity-controller gains act on.
+
+    Returns
+    -------
+    numpy.ndarray, shape (6,)
+    """
+    lim = curve.limits(voltage)
+    matrix = configuration_matrix(_resolve_layout(layout))
+    return np.abs(matrix).sum(axis=1) * min(lim.forward, lim.reverse)

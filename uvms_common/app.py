@@ -39,7 +39,7 @@ from typing import Any, Callable, ClassVar, Iterable, Mapping
 
 from . import bus as keys
 from . import messages
-from .clock import Clock, RealClock
+from .clock import Clock, LockstepClock, RealClock
 from .errors import ConfigError, MessageError, TypeConflictError
 from .params import Param, resolve
 
@@ -70,6 +70,27 @@ class Pub:
     var: str
     type: str
     help: str = ""
+
+
+@dataclass(frozen=True)
+class Lockstep:
+    """A process's place in the lockstep chain.
+
+    Step k (time ``t0 + k dt``) runs in each clocked process once the
+    previous process of the chain has published its step marker t_k
+    (``uvms/<community>/@lockstep/<prev>``);
+    the master (first of the chain) starts step k+1 when the last process
+    has finished step k.  Every process therefore sees, at each step,
+    exactly the mail published before it in the chain: runs are
+    deterministic.
+    """
+    dt: float
+    prev: str
+    master: bool = False
+    members: tuple[str, ...] = ()
+    t0: float = 0.0
+    startup_timeout: float = 60.0
+    stall_warning: float = 10.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -259,6 +280,9 @@ class AppRuntime:
         The mission's random seed (apps derive their generators from it).
     run_dir : str, optional
         The run's output directory (logs, results).
+    lockstep : Lockstep, optional
+        This process's place in a lockstep chain (then the clock is a
+        :class:`LockstepClock`).
 
     Raises
     ------
@@ -272,7 +296,7 @@ class AppRuntime:
                  remap: Mapping[str, str] | None = None, file: str | None = None,
                  where: str = "config", lines: Mapping[str, int] | None = None,
                  log: Callable[[str], None] | None = None, seed: int = 0,
-                 run_dir: str | None = None):
+                 run_dir: str | None = None, lockstep: "Lockstep | None" = None):
         self.app_cls = app_cls
         self.transport = transport
         self.community = keys.check_community(community)
@@ -293,6 +317,12 @@ class AppRuntime:
         self.exit_code = 0
         self.exit_reason = ""
         self._signal_stop: tuple[int, str] | None = None
+        self.lockstep: Lockstep | None = lockstep
+        if lockstep is not None and not isinstance(self.clock, LockstepClock):
+            self.clock = LockstepClock(lockstep.t0)
+        self._period = 1.0 / self.config["app_tick"]
+        self._mail_mode = self.config["mode"] == "mail"
+        self._wake_count = self._wake_seen = 0
         self._subs: list = []
         self._sub_names: dict[str, str] = {}    # bus key -> declared name (exact subs)
         self._sub_types: dict[str, str | None] = {}
@@ -323,6 +353,7 @@ class AppRuntime:
         # Runs on a transport thread: only queue.
         self._inbox.append((key, payload, sender, False))
         if wake:
+            self._wake_count += 1
             self._wake.set()
 
     def register(self, sub: Sub) -> None:
@@ -446,19 +477,25 @@ class AppRuntime:
     def start(self) -> App:
         """Create the app, announce it, register its mail and run on_startup."""
         self.app = self.app_cls(self)
-        self._token = self.transport.token(keys.live_key(self.community, self.instance))
         if self.config["db_timeout"] > 0:
             self._db_watch = self.transport.watch_tokens(
                 keys.live_key(self.community, "db"), self._on_db_token)
         for sub in self.app_cls.SUBSCRIBES:
             self.register(sub)
-        self._window_start = self.clock.now()
+        if self.lockstep is not None:
+            self._start_lockstep()
+        now = self.clock.now()
+        self._window_start = now
+        self._next_tick = now + self._period
+        self._next_status = now
         try:
             self.app.on_startup(self.config)
         except Exception as exc:
             self.last_error = f"on_startup: {type(exc).__name__}: {exc}"
             self.log("".join(traceback.format_exception(exc)).rstrip())
             self.stop(1, f"on_startup failed: {exc}")
+        # Announced last: once the token shows, the app is subscribed and ready.
+        self._token = self.transport.token(keys.live_key(self.community, self.instance))
         return self.app
 
     def _db_gone(self) -> bool:
@@ -498,41 +535,33 @@ class AppRuntime:
         self._iterations += 1
         self._window_iters += 1
 
+    def cycle(self, now: float) -> None:
+        """One pass of the loop at clock time ``now``: deliver mail, iterate if
+        due (or, in mail mode, if wake mail came), publish status if due."""
+        self.poll()
+        woke = self._mail_mode and self._wake_count != self._wake_seen
+        self._wake_seen = self._wake_count
+        if now + 1e-9 >= self._next_tick or woke:
+            self.tick()
+            if woke:            # in mail mode the tick is a fallback: "at the latest"
+                self._next_tick = now + self._period
+            else:
+                self._next_tick += self._period
+                if self._next_tick < now:        # fell behind: skip, never burst
+                    self._next_tick = now + self._period
+        if now + 1e-9 >= self._next_status:
+            self._guard("status", self._publish_status)
+            self._next_status = now + self.config["status_period"]
+
     def run(self) -> int:
         """Run until stopped (MOOS's Run loop); returns the exit code."""
         if self.app is None:
             self.start()
-        clock = self.clock
-        period = 1.0 / self.config["app_tick"]
-        mail_mode = self.config["mode"] == "mail"
-        status_period = self.config["status_period"]
-        now = clock.now()
-        next_tick = now + period
-        next_status = now
-        self._window_start, self._window_iters = now, 0
         try:
-            while not self._stop.is_set():
-                # Wake at least every 0.2 s of wall time to see a signal's stop.
-                woken = clock.wait(min(next_tick, clock.now() + 0.2 * clock.warp), self._wake)
-                if self._signal_stop is not None:
-                    self.stop(*self._signal_stop)
-                if self._stop.is_set():
-                    break
-                if woken:
-                    self._wake.clear()
-                self.poll()
-                now = clock.now()
-                if now >= next_tick or (mail_mode and woken):
-                    self.tick()
-                    if now >= next_tick:
-                        next_tick += period
-                        if next_tick < now:        # fell behind: skip, never burst
-                            next_tick = now + period
-                if now >= next_status:
-                    self._guard("status", self._publish_status)
-                    next_status = now + status_period
-                if self._db_gone():
-                    self.stop(3, "lost the db")
+            if self.lockstep is not None:
+                self._run_lockstep()
+            else:
+                self._run_clocked()
         finally:
             self.poll()  # what arrived before the stop is still delivered
             self._guard("on_shutdown", self.app.on_shutdown)
@@ -540,6 +569,109 @@ class AppRuntime:
                 self.log(f"{self.instance}: stopping: {self.exit_reason}")
             self.close()
         return self.exit_code
+
+    def _check_stops(self) -> bool:
+        if self._signal_stop is not None:
+            self.stop(*self._signal_stop)
+        if self._db_gone():
+            self.stop(3, "lost the db")
+        return self._stop.is_set()
+
+    def _run_clocked(self) -> None:
+        clock = self.clock
+        while not self._check_stops():
+            # Wake at least every 0.2 s of wall time to see a signal's stop.
+            until = min(self._next_tick, clock.now() + 0.2 * clock.warp)
+            if clock.wait(until, self._wake):
+                self._wake.clear()
+            if self._check_stops():
+                break
+            self.cycle(clock.now())
+
+    # ---- lockstep ------------------------------------------------------------
+    def _start_lockstep(self) -> None:
+        ls = self.lockstep
+        prev_key = keys.lockstep_key(self.community, ls.prev)
+        self._marker: float | None = None
+        self._marker_pub = self.transport.publisher(keys.lockstep_key(self.community,
+                                                                       self.instance))
+
+        def on_marker(key, payload, sender=None):
+            try:
+                value = messages.decode(payload).value
+            except MessageError:
+                return
+            if isinstance(value, float):
+                self._marker = value
+                self._wake.set()
+        self._subs.append(self.transport.subscribe(prev_key, on_marker))
+        if ls.master:
+            self._members_up: set[str] = set()
+
+            def on_token(key, alive):
+                name = key.rsplit("/", 1)[-1]
+                (self._members_up.add if alive else self._members_up.discard)(name)
+            self._subs.append(self.transport.watch_tokens(
+                keys.live_key(self.community, "*"), on_token))
+        self.clock.set(ls.t0)
+
+    def _wait_marker(self, above: float | None) -> float | None:
+        """Wait for the previous process's marker beyond ``above``; None if stopping."""
+        warned = False
+        started = time.monotonic()
+        while True:
+            m = self._marker
+            if m is not None and (above is None or m > above + 1e-12):
+                return m
+            if self._check_stops():
+                return None
+            if self._wake.wait(0.2):
+                self._wake.clear()
+            if not warned and time.monotonic() - started > self.lockstep.stall_warning:
+                warned = True
+                self.log(f"{self.instance}: lockstep: still waiting for {self.lockstep.prev} "
+                         f"after {self.lockstep.stall_warning:g} s")
+
+    def _run_lockstep(self) -> None:
+        """Lockstep: step k runs when the previous process in the chain has
+        finished it; the master advances time when the last one has."""
+        ls = self.lockstep
+        if ls.master:
+            deadline = time.monotonic() + ls.startup_timeout
+            while not set(ls.members) <= self._members_up:
+                if self._check_stops():
+                    return
+                if time.monotonic() > deadline:
+                    missing = sorted(set(ls.members) - self._members_up)
+                    self.stop(1, f"lockstep: {', '.join(missing)} never came up")
+                    return
+                time.sleep(0.01)
+            k, last = 0, None
+            while not self._check_stops():
+                t = ls.t0 + k * ls.dt
+                self.step(t)
+                self._publish_marker(t)
+                if self._wait_marker(last) is None:
+                    return
+                last = t
+                k += 1
+        else:
+            last = None
+            while True:
+                t = self._wait_marker(last)
+                if t is None:
+                    return
+                self.step(t)
+                self._publish_marker(t)
+                last = t
+
+    def _publish_marker(self, t: float) -> None:
+        self._marker_pub(messages.encode("double", t, time=t, source=self.instance, seq=0))
+
+    def step(self, t: float) -> None:
+        """One lockstep step at simulated time ``t`` (s)."""
+        self.clock.set(t)
+        self.cycle(t)
 
     def close(self) -> None:
         for h in self._subs:

@@ -4,7 +4,8 @@ Keys
 ----
 * variable ``VAR`` of community ``C``: ``uvms/C/VAR``;
 * a qualified name ``OTHER/VAR`` names a variable of another community;
-* an app's liveliness token: ``uvms/C/@live/INSTANCE``.
+* an app's liveliness token: ``uvms/C/@live/INSTANCE``;
+* a process's lockstep step marker: ``uvms/C/@lockstep/INSTANCE``.
 
 Registration patterns are MOOS-style globs over variable names: ``NAV_*``,
 ``*_STATUS``, ``*``.  They become Zenoh key expressions (``*`` inside a name
@@ -80,6 +81,12 @@ def live_key(community: str, instance: str = "*") -> str:
     return f"{PREFIX}/{check_community(community)}/@live/{instance}"
 
 
+def lockstep_key(community: str, instance: str) -> str:
+    """Key of a process's lockstep step marker.  A verbatim ``@`` chunk, so
+    ``uvms/C/**`` subscribers (the db, the logger) never see the markers."""
+    return f"{PREFIX}/{check_community(community)}/@lockstep/{instance}"
+
+
 def is_pattern(name: str) -> bool:
     return "*" in name
 
@@ -139,6 +146,7 @@ class _Sub:
         with self.hub._lock:
             if self in self.hub._subs:
                 self.hub._subs.remove(self)
+                self.hub._routes.clear()
 
 
 class _Token:
@@ -162,6 +170,7 @@ class InMemoryHub:
         self._latest: dict[str, bytes] = {}
         self._tokens: set[str] = set()
         self._token_watchers: list[_Sub] = []
+        self._routes: dict[str, list[_Sub]] = {}   # key -> matching subscribers
 
     def transport(self) -> "InMemoryTransport":
         return InMemoryTransport(self)
@@ -169,7 +178,9 @@ class InMemoryHub:
     def _put(self, key: str, payload: bytes):
         with self._lock:
             self._latest[key] = payload
-            subs = [s for s in self._subs if s.matches(key)]
+            subs = self._routes.get(key)
+            if subs is None:
+                subs = self._routes[key] = [s for s in self._subs if s.matches(key)]
         for s in subs:
             s.cb(key, payload)
 
@@ -198,6 +209,7 @@ class InMemoryTransport:
         sub = _Sub(self.hub, keyexpr_matcher(keyexpr), callback)
         with self.hub._lock:
             self.hub._subs.append(sub)
+            self.hub._routes.clear()
         self._handles.append(sub)
         return sub
 

@@ -4,6 +4,8 @@
 * :class:`WarpClock`: time runs ``warp`` times faster than the wall clock, as
   with MOOSTimeWarp.  All processes of one mission share an ``epoch`` (passed
   by ``uvms launch``) so their clocks agree.
+* :class:`LockstepClock`: simulated time, set step by step by the lockstep
+  chain (see ``uvms_common.app.Lockstep``).
 
 A clock's :meth:`wait` sleeps until a clock time, or until an event is set;
 under warp the real sleep is ``1/warp`` of the clock interval.
@@ -94,6 +96,30 @@ class WarpClock(Clock):
         return event.wait(max(delay, 0.0))
 
 
+class LockstepClock(Clock):
+    """Simulated time that moves only when the lockstep chain sets it.
+
+    ``now`` is the current step's time (s, from 0 by default); the runtime
+    calls :meth:`set` at every step.  Nothing waits on this clock: a process
+    waits for the previous process of the chain instead.
+    """
+
+    mode = "lockstep"
+
+    def __init__(self, t0: float = 0.0):
+        self.t = float(t0)
+
+    def now(self) -> float:
+        return self.t
+
+    def set(self, t: float) -> None:
+        self.t = float(t)
+
+    def wait(self, until: float, event: threading.Event | None = None) -> bool:
+        # Never sleeps on simulated time; only lets a stop through.
+        return event.wait(0.0) if event is not None else False
+
+
 def make_clock(mode: str, *, warp: float = 1.0, epoch: float | None = None) -> Clock:
     """Build the clock a mission's ``clock`` setting names.
 
@@ -111,4 +137,5 @@ def make_clock(mode: str, *, warp: float = 1.0, epoch: float | None = None) -> C
 _CLOCKS: dict[str, Callable[[float, float | None], Clock]] = {
     "realtime": lambda warp, epoch: RealClock(),
     "warp": lambda warp, epoch: WarpClock(warp, epoch),
+    "lockstep": lambda warp, epoch: LockstepClock(0.0),
 }

@@ -6,7 +6,7 @@ A mission has a ``global`` block and a ``processes`` list::
     global:
       community: uvms
       port: 7447
-      clock: realtime             # realtime | warp
+      clock: realtime             # realtime | warp | lockstep
       time_warp: 1.0
       seed: 0
       log_dir: runs
@@ -41,8 +41,10 @@ GLOBAL_PARAMS: tuple[Param, ...] = (
     Param("listen", list, [], item=str,
           help="extra db endpoints (e.g. a tether interface); loopback only when empty"),
     Param("connect", list, [], item=str, help="other communities' dbs to bridge to"),
-    Param("clock", str, "realtime", help="clock mode", choices=("realtime", "warp")),
+    Param("clock", str, "realtime", help="clock mode", choices=("realtime", "warp", "lockstep")),
     Param("time_warp", float, 1.0, help="speed-up under clock: warp", min=0.01, max=1000.0),
+    Param("lockstep_dt", float, 0.02, unit="s", help="simulated time per step under clock: "
+          "lockstep", min=1e-4, max=1.0),
     Param("seed", int, 0, help="random seed handed to every app", min=0),
     Param("log_dir", str, "runs", help="where `uvms launch` puts run directories"),
     Param("logger", bool, True, help="start the logger (MCAP log of every variable)"),
@@ -60,6 +62,8 @@ PROCESS_PARAMS: tuple[Param, ...] = (
     Param("restart_delay", float, 1.0, unit="s", help="delay before a restart", min=0.0),
     Param("required", bool, True,
           help="the mission fails when this process dies for good"),
+    Param("clocked", bool, True,
+          help="under clock: lockstep, a link of the step chain (in process order)"),
 )
 _PROCESS_MAPS = ("config", "remap")
 
@@ -77,6 +81,7 @@ class ProcessSpec:
     max_restarts: int
     restart_delay: float
     required: bool
+    clocked: bool = True
 
 
 @dataclass
@@ -87,6 +92,21 @@ class Mission:
     settings: dict[str, Any]
     processes: list[ProcessSpec] = field(default_factory=list)
     overrides: tuple[str, ...] = ()
+
+    def chain(self) -> list[str]:
+        """The lockstep chain: the clocked processes, in process order."""
+        return [p.name for p in self.processes if p.clocked]
+
+    def lockstep(self, name: str):
+        """The :class:`~uvms_common.app.Lockstep` of process ``name``, or None
+        when the mission is not in lockstep or the process is not clocked."""
+        from .app import Lockstep
+        chain = self.chain()
+        if self.settings["clock"] != "lockstep" or name not in chain:
+            return None
+        i = chain.index(name)
+        return Lockstep(dt=self.settings["lockstep_dt"], prev=chain[i - 1], master=i == 0,
+                        members=tuple(chain), startup_timeout=self.settings["startup_timeout"])
 
     def process(self, name: str) -> ProcessSpec:
         for p in self.processes:
@@ -241,12 +261,13 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
         mission.processes.append(ProcessSpec(
             index=i, app=spec["app"], name=pname, config=config, raw_config=dict(raw_config),
             remap=dict(remap), respawn=spec["respawn"], max_restarts=spec["max_restarts"],
-            restart_delay=spec["restart_delay"], required=spec["required"]))
+            restart_delay=spec["restart_delay"], required=spec["required"],
+            clocked=spec["clocked"]))
     if settings["logger"] and not any(p.app == "logger" for p in mission.processes):
         # Started by default, first, so it records every other process.
         logger = app_lookup("logger", file=file, key="global.logger")
         mission.processes.insert(0, ProcessSpec(
             index=-1, app="logger", name="logger",
             config=resolve(logger.param_list(), {}, where="logger"), raw_config={}, remap={},
-            respawn=True, max_restarts=3, restart_delay=0.5, required=True))
+            respawn=True, max_restarts=3, restart_delay=0.5, required=True, clocked=False))
     return mission

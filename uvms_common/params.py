@@ -45,6 +45,9 @@ class Param:
         Item type of a ``list`` parameter.
     length : int, optional
         Required length of a ``list`` parameter.
+    check : callable, optional
+        Further validation of the converted value; raises ``ValueError``
+        with the reason (e.g. parsing a script).
     """
 
     name: str
@@ -57,6 +60,7 @@ class Param:
     choices: tuple | None = None
     item: type = float
     length: int | None = None
+    check: Any = None
 
     def __post_init__(self):
         if self.type not in _TYPE_NAMES:
@@ -78,8 +82,12 @@ class Param:
                 raise ValueError(f"expected a list, got {type(value).__name__} {value!r}")
             if self.length is not None and len(value) != self.length:
                 raise ValueError(f"expected {self.length} items, got {len(value)}")
-            return [self._scalar(self.item, v) for v in value]
-        return self._scalar(self.type, value)
+            out = [self._scalar(self.item, v) for v in value]
+        else:
+            out = self._scalar(self.type, value)
+        if self.check is not None:
+            self.check(out)
+        return out
 
     def _scalar(self, typ: type, value: Any) -> Any:
         if typ is float:

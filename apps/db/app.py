@@ -16,6 +16,7 @@ routing; this app adds what MOOSDB adds on top:
 
 from __future__ import annotations
 
+import collections
 import threading
 import time
 
@@ -31,13 +32,15 @@ from uvms_common.store import VariableStore
 class Db(App):
     NAME = "db"
     DESCRIPTION = "the community's database: latest values, late-joiner queries, client list"
-    DEFAULTS = {"app_tick": 2.0, "db_timeout": 0.0}
+    DEFAULTS = {"app_tick": 50.0, "db_timeout": 0.0}
     PARAMS = (
         Param("port", int, 7447, help="router port on 127.0.0.1", min=1, max=65535),
         Param("listen", list, [], item=str,
               help="extra endpoints to listen on (opens the bus beyond loopback on purpose)"),
         Param("connect", list, [], item=str,
               help="other dbs to bridge to, e.g. tcp/127.0.0.1:7448"),
+        Param("publish_period", float, 1.0, unit="s",
+              help="period of DB_TIME, DB_UPTIME and DB_CLIENTS", min=0.05),
     )
     PUBLISHES = (
         Pub("DB_TIME", "double", "the db's clock time (s)"),
@@ -47,6 +50,12 @@ class Db(App):
 
     def on_startup(self, config):
         self.store = VariableStore(max_bytes=config["max_payload"])
+        # Zenoh routes every message through this process; its callback only
+        # queues, so the router is never held up by Python work.  The app
+        # thread (and any query) stores the queue.
+        self._pending: collections.deque = collections.deque()
+        self._drain_lock = threading.Lock()
+        self._next_publish = self.now()
         self.started = time.monotonic()
         self.clients: set[str] = set()
         self._lock = threading.Lock()
@@ -59,22 +68,31 @@ class Db(App):
         self.stored = 0
 
     def _on_sample(self, sample) -> None:
-        # Runs on a zenoh thread; nothing here may raise.
-        key = str(sample.key_expr)
-        sender = None
-        try:
-            att = sample.attachment
-            sender = att.to_bytes().decode(errors="replace") if att is not None else None
-            self.store.update(key, sample.payload.to_bytes(), sender)
-            self.stored += 1
-        except MessageError as exc:
-            self._rt.rejections.add(exc.source or sender or "unknown",
-                                    key.rsplit("/", 1)[-1], exc.reason)
-        except Exception as exc:  # pragma: no cover - defensive
-            self._rt.last_error = f"store: {exc}"
+        # Runs on a zenoh routing thread: queue and return.
+        self._pending.append(sample)
+
+    def _drain(self) -> None:
+        """Store what arrived, in order, checking each payload."""
+        with self._drain_lock:
+            pending = self._pending
+            while pending:
+                sample = pending.popleft()
+                key = str(sample.key_expr)
+                sender = None
+                try:
+                    att = sample.attachment
+                    sender = att.to_bytes().decode(errors="replace") if att is not None else None
+                    self.store.update(key, sample.payload.to_bytes(), sender)
+                    self.stored += 1
+                except MessageError as exc:
+                    self._rt.rejections.add(exc.source or sender or "unknown",
+                                            key.rsplit("/", 1)[-1], exc.reason)
+                except Exception as exc:  # pragma: no cover - defensive
+                    self._rt.last_error = f"store: {exc}"
 
     def _on_query(self, query) -> None:
         try:
+            self._drain()  # answer with everything received so far
             ke = query.key_expr
             for entry in self.store.matching(lambda k: ke.intersects(zenoh.KeyExpr(k))):
                 query.reply(entry.key, entry.payload)
@@ -89,6 +107,10 @@ class Db(App):
             (self.clients.add if alive else self.clients.discard)(name)
 
     def iterate(self):
+        self._drain()
+        if self.now() < self._next_publish:
+            return
+        self._next_publish = self.now() + self.config["publish_period"]
         self.notify("DB_TIME", self.now())
         self.notify("DB_UPTIME", time.monotonic() - self.started)
         with self._lock:

@@ -1,0 +1,150 @@
+"""The ``kinematic_controller`` app: DKC, FKC or FMKC (paper sections 4.2-4.5).
+
+It turns the estimated vehicle state and the joint encoders into reference
+velocities ``zeta_r = [qdot_r; nu_r]`` for the servo router and the
+velocity controller.  ``SET_SETPOINT`` takes the current end-effector
+position and vehicle pose as set points (the paper's procedure, step 2);
+``EE_SETPOINT_CMD`` / ``VEHICLE_SETPOINT_CMD`` set them explicitly.  It
+publishes only while ``CONTROL_ENABLE`` is 1 and its inputs are fresh; the
+downstream apps command zero when its references go stale.
+
+Weights are given in zeta order ``[qdot (3); nu (6)]``: Table II lists them
+vehicle first, ``diag([1e6 x6, 1 x3])``, which is ``[1, 1, 1, 1e6 x6]`` here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uvms_common.app import App, Pub, Sub
+from uvms_common.kinematic_control import (
+    SCHEMES, W_TABLE2, Damping, KinematicControlParams, KinematicController)
+from uvms_common.kinematics import SeaArm, SeaArmParams
+from uvms_common.params import Param
+
+_ARM = SeaArmParams()
+_D = Damping()
+
+
+class KinematicControllerApp(App):
+    NAME = "kinematic_controller"
+    DESCRIPTION = "DKC / FKC / FMKC: NAV_STATE + JOINT_STATE to QDOT_REF and NU_REF"
+    DEFAULTS = {"app_tick": 50.0, "mode": "mail"}
+    PARAMS = (
+        Param("scheme", str, "FMKC", help="kinematic control scheme", choices=tuple(SCHEMES)),
+        Param("k1", list, [1.5, 1.5], unit="1/s", length=2,
+              help="end-effector task gain (Table II)", min=0.0),
+        Param("k2", list, [0.5, 0.5, 0.5], unit="1/s", length=3,
+              help="vehicle task gain (Table II)", min=0.0),
+        Param("w1", list, list(W_TABLE2), length=9,
+              help="W_1 diagonal in zeta order [qdot(3); nu(6)] (Table II reordered)", min=0.0),
+        Param("w2", list, list(W_TABLE2), length=9,
+              help="W_2 diagonal in zeta order [qdot(3); nu(6)] (Table II reordered)", min=0.0),
+        Param("we_mask", list, [1.0, 1.0, 0.0, 0.0, 0.0, 0.0], length=6,
+              help="FMKC: vehicle velocity components [u v w p q r] in W_e (1 = used)",
+              min=0.0, max=1.0),
+        Param("damping_w0", float, _D.w0, unit="m/rad",
+              help="damped least squares below this smallest singular value", min=0.0),
+        Param("damping_lambda", float, _D.lambda_max, unit="m/rad",
+              help="largest damping factor", min=0.0),
+        Param("mount_offset", list, list(_ARM.r_b0), unit="m", length=3,
+              help="arm base origin in the body frame (FRD)"),
+        Param("mount_rpy", list, list(_ARM.rpy_b0), unit="rad", length=3,
+              help="arm base orientation in the body frame (ZYX Euler)"),
+        Param("q4", float, _ARM.q4, unit="rad", help="angle joint 4 is held at"),
+        Param("enabled", bool, False, help="control from the start (else wait for CONTROL_ENABLE)"),
+        Param("input_timeout", float, 0.2, unit="s",
+              help="stop publishing when NAV_STATE or JOINT_STATE is older", min=0.0),
+    )
+    SUBSCRIBES = (
+        Sub("NAV_STATE", "nav_state", "estimated vehicle state", wake=True),
+        Sub("JOINT_STATE", "joint_state", "joint encoders"),
+        Sub("CONTROL_ENABLE", "double", "1: control, 0: stop"),
+        Sub("SET_SETPOINT", "double", "take the current pose as set point"),
+        Sub("EE_SETPOINT_CMD", "vector", "end-effector set point [x, y] (NED, m)"),
+        Sub("VEHICLE_SETPOINT_CMD", "vector", "vehicle set point [x, y, psi] (m, rad)"),
+    )
+    PUBLISHES = (
+        Pub("QDOT_REF", "vector", "joint-rate references (rad/s)"),
+        Pub("NU_REF", "twist", "vehicle velocity references (body)"),
+        Pub("EE_SETPOINT", "vector", "end-effector set point in use"),
+        Pub("VEHICLE_SETPOINT", "vector", "vehicle set point in use"),
+        Pub("EE_ERROR", "vector", "sigma1 error [x, y] (m), measured"),
+        Pub("VEHICLE_ERROR", "vector", "sigma2 error [x, y, psi], measured"),
+        Pub("KC_DAMPED", "double", "1 while damped least squares is active"),
+    )
+
+    def on_startup(self, config):
+        arm = SeaArm(SeaArmParams(r_b0=tuple(config["mount_offset"]),
+                                  rpy_b0=tuple(config["mount_rpy"]), q4=config["q4"]))
+        params = KinematicControlParams(
+            k1=np.array(config["k1"]), k2=np.array(config["k2"]),
+            w1=tuple(config["w1"]), w2=tuple(config["w2"]),
+            we_mask=tuple(v > 0.5 for v in config["we_mask"]),
+            damping=Damping(w0=config["damping_w0"], lambda_max=config["damping_lambda"]))
+        self.ctrl = KinematicController(config["scheme"], arm=arm, params=params)
+        self.enabled = config["enabled"]
+        self.nav = self.nav_t = None
+        self.q = self.q_t = None
+        self.s1d = self.s2d = None
+        self.capture = False
+        self.outputs = 0
+
+    def on_new_mail(self, mail):
+        for m in mail:
+            if m.name == "NAV_STATE":
+                self.nav, self.nav_t = m.value, m.time
+            elif m.name == "JOINT_STATE":
+                self.q, self.q_t = np.asarray(m.value.position[:3], dtype=float), m.time
+            elif m.name == "CONTROL_ENABLE":
+                self.enabled = m.value > 0.5
+            elif m.name == "SET_SETPOINT" and m.value > 0.5:
+                self.capture = True
+            elif m.name == "EE_SETPOINT_CMD":
+                self._set_ee(m.value.data)
+            elif m.name == "VEHICLE_SETPOINT_CMD":
+                self._set_vehicle(m.value.data)
+
+    def _set_ee(self, data):
+        if len(data) != 2:
+            raise ValueError(f"EE_SETPOINT_CMD needs [x, y], got {len(data)} values")
+        self.s1d = np.asarray(data, dtype=float)
+        self.notify("EE_SETPOINT", {"data": self.s1d.tolist()}, "vector")
+
+    def _set_vehicle(self, data):
+        if len(data) != 3:
+            raise ValueError(f"VEHICLE_SETPOINT_CMD needs [x, y, psi], got {len(data)} values")
+        self.s2d = np.asarray(data, dtype=float)
+        self.notify("VEHICLE_SETPOINT", {"data": self.s2d.tolist()}, "vector")
+
+    def _fresh(self, now: float) -> bool:
+        limit = self.config["input_timeout"]
+        return (self.nav is not None and self.q is not None and not self.nav.stale
+                and now - self.nav_t <= limit and now - self.q_t <= limit)
+
+    def iterate(self):
+        now = self.now()
+        if not self._fresh(now):
+            return
+        eta = np.asarray(self.nav.eta, dtype=float)
+        if self.capture:
+            self.capture = False
+            kin = self.ctrl.arm.uvms(self.q, eta)
+            self._set_ee(kin.sigma1)
+            self._set_vehicle(kin.sigma2)
+        if not self.enabled or self.s1d is None or self.s2d is None:
+            return
+        zeta = np.concatenate([np.zeros(3), np.asarray(self.nav.nu, dtype=float)])
+        zeta_r, diag = self.ctrl.step(q=self.q, eta=eta, sigma1_d=self.s1d,
+                                      sigma2_d=self.s2d, zeta=zeta)
+        self.notify("QDOT_REF", {"data": zeta_r[:3].tolist()}, "vector")
+        u, v, w, p, q, r = zeta_r[3:].tolist()
+        self.notify("NU_REF", {"u": u, "v": v, "w": w, "p": p, "q": q, "r": r}, "twist")
+        self.notify("EE_ERROR", {"data": diag.sigma1_err.tolist()}, "vector")
+        self.notify("VEHICLE_ERROR", {"data": diag.sigma2_err.tolist()}, "vector")
+        self.notify("KC_DAMPED", 1.0 if diag.damped else 0.0)
+        self.outputs += 1
+
+    def status_extra(self):
+        return {"scheme": self.ctrl.scheme, "enabled": self.enabled, "outputs": self.outputs,
+                "setpoint": None if self.s1d is None else self.s1d.tolist()}

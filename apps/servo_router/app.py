@@ -1,0 +1,74 @@
+"""The ``servo_router`` app: joint-rate references to per-joint servo commands.
+
+QDOT_REF (3 rates) becomes SERVO_CMD_J1..J3, one key per joint so each
+joint can be driven by different hardware (remap a key to its bridge).
+Rates are clipped to the servo limit, and a joint at its angle limit is not
+driven further into it.  A stale QDOT_REF stops every joint.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uvms_common.app import App, Pub, Sub
+from uvms_common.params import Param
+
+JOINTS = ("SERVO_CMD_J1", "SERVO_CMD_J2", "SERVO_CMD_J3")
+
+
+class ServoRouter(App):
+    NAME = "servo_router"
+    DESCRIPTION = "QDOT_REF to per-joint SERVO_CMD_J1..J3 with rate and angle limits"
+    DEFAULTS = {"app_tick": 50.0, "mode": "mail"}
+    PARAMS = (
+        Param("rate_max", list, [1.0, 1.0, 1.0], unit="rad/s", length=3,
+              help="servo rate limit per joint", min=0.0),
+        Param("q_min", list, [-2.6, -2.6, -2.6], unit="rad", length=3, help="lower angle limits"),
+        Param("q_max", list, [2.6, 2.6, 2.6], unit="rad", length=3, help="upper angle limits"),
+        Param("timeout", float, 0.15, unit="s",
+              help="stop the joints when QDOT_REF is older than this", min=0.0),
+    )
+    SUBSCRIBES = (
+        Sub("QDOT_REF", "vector", "joint-rate references (rad/s)", wake=True),
+        Sub("JOINT_STATE", "joint_state", "joint encoders (for the angle limits)"),
+    )
+    PUBLISHES = tuple(Pub(name, "double", f"joint {i + 1} velocity command (rad/s)")
+                      for i, name in enumerate(JOINTS))
+
+    def on_startup(self, config):
+        self.rate_max = np.asarray(config["rate_max"])
+        self.q_min, self.q_max = np.asarray(config["q_min"]), np.asarray(config["q_max"])
+        self.ref = self.ref_t = None
+        self.q = None
+        self.stopped = True
+        self.limited = 0
+
+    def on_new_mail(self, mail):
+        for m in mail:
+            if m.name == "QDOT_REF":
+                if len(m.value.data) != len(JOINTS):
+                    raise ValueError(f"QDOT_REF from {m.source} has {len(m.value.data)} rates, "
+                                     f"need {len(JOINTS)}")
+                self.ref, self.ref_t = np.asarray(m.value.data, dtype=float), m.time
+            else:
+                self.q = np.asarray(m.value.position[:3], dtype=float)
+
+    def iterate(self):
+        now = self.now()
+        if self.ref is None or now - self.ref_t > self.config["timeout"]:
+            if not self.stopped or self.ref is not None:
+                for name in JOINTS:
+                    self.notify(name, 0.0)
+            self.stopped = True
+            return
+        self.stopped = False
+        cmd = np.clip(self.ref, -self.rate_max, self.rate_max)
+        if self.q is not None:
+            blocked = ((self.q >= self.q_max) & (cmd > 0)) | ((self.q <= self.q_min) & (cmd < 0))
+            cmd[blocked] = 0.0
+            self.limited += int(blocked.any())
+        for name, c in zip(JOINTS, cmd.tolist()):
+            self.notify(name, c)
+
+    def status_extra(self):
+        return {"stopped": self.stopped, "limited": self.limited}

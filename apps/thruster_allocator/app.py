@@ -1,0 +1,71 @@
+"""The ``thruster_allocator`` app: DESIRED_THRUST to per-thruster commands.
+
+Pseudo-inverse of the thrust configuration matrix, then the inverse T200
+curve at the supply voltage (:class:`uvms_common.allocation.Allocator`).
+Saturation scales the whole force vector, so the direction of tau is kept;
+``THRUSTER_CMD.saturated`` and the status report it.  Deadband
+compensation is optional.  A stale DESIRED_THRUST gives zero commands.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from uvms_common.allocation import NOMINAL_VOLTAGE, THRUSTER_LAYOUTS, Allocator
+from uvms_common.app import App, Pub, Sub
+from uvms_common.params import Param
+
+
+class ThrusterAllocator(App):
+    NAME = "thruster_allocator"
+    DESCRIPTION = "thrust allocation: DESIRED_THRUST (N, N m) to THRUSTER_CMD ([-1, 1])"
+    DEFAULTS = {"app_tick": 50.0, "mode": "mail"}
+    PARAMS = (
+        Param("layout", str, "bluerov2", help="thruster layout", choices=tuple(THRUSTER_LAYOUTS)),
+        Param("supply_voltage", float, NOMINAL_VOLTAGE, unit="V",
+              help="voltage for the thrust curve until SUPPLY_VOLTAGE arrives", min=10.0, max=18.0),
+        Param("deadband_compensation", bool, True, help="jump over the T200 dead band"),
+        Param("timeout", float, 0.15, unit="s",
+              help="zero commands when DESIRED_THRUST is older than this", min=0.0),
+    )
+    SUBSCRIBES = (
+        Sub("DESIRED_THRUST", "wrench", "generalised force", wake=True),
+        Sub("SUPPLY_VOLTAGE", "double", "measured battery voltage (V)"),
+    )
+    PUBLISHES = (Pub("THRUSTER_CMD", "thruster_cmd", "normalised thruster commands"),)
+
+    def on_startup(self, config):
+        self.alloc = Allocator(config["layout"],
+                               deadband_compensation=config["deadband_compensation"])
+        self.voltage = config["supply_voltage"]
+        self.tau = self.tau_t = None
+        self.saturations = 0
+        self.scale = 1.0
+        self.stale = True
+
+    def on_new_mail(self, mail):
+        for m in mail:
+            if m.name == "DESIRED_THRUST":
+                self.tau = np.array(m.value.force + m.value.torque)
+                self.tau_t = m.time
+            else:
+                self.voltage = float(np.clip(m.value, 10.0, 18.0))
+
+    def iterate(self):
+        now = self.now()
+        n = self.alloc.matrix.shape[1]
+        if self.tau is None or now - self.tau_t > self.config["timeout"]:
+            if not self.stale or self.tau is not None:
+                self.notify("THRUSTER_CMD", {"command": [0.0] * n}, "thruster_cmd")
+            self.stale = True
+            return
+        self.stale = False
+        a = self.alloc.allocate(self.tau, voltage=self.voltage)
+        self.scale = a.scale
+        self.saturations += int(a.saturated)
+        self.notify("THRUSTER_CMD", {"command": np.clip(a.commands, -1.0, 1.0).tolist(),
+                                     "saturated": bool(a.saturated)}, "thruster_cmd")
+
+    def status_extra(self):
+        return {"saturations": self.saturations, "scale": self.scale, "stale": self.stale,
+                "voltage": self.voltage}
