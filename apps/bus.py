@@ -62,6 +62,18 @@ def open_session(*, connect: Sequence[str] = (), listen: Sequence[str] = (),
         raise BusError(f"cannot open the bus at {where or 'default endpoints'}: {exc}") from None
 
 
+def direct(fn):
+    """Run ``fn`` on zenoh's receiving thread rather than a thread of its own.
+
+    zenoh-python runs each subscriber's Python callback on a separate thread
+    by default, which loses the order between samples of different keys (a
+    lockstep step marker could overtake the data sent before it).  Direct
+    callbacks keep the order of each link; ours only queue, so they do not
+    hold up the network thread.
+    """
+    return zenoh.handlers.Callback(fn, indirect=False)
+
+
 class _Handle:
     def __init__(self, obj):
         self._obj = obj
@@ -112,7 +124,7 @@ class ZenohTransport:
                 callback(str(sample.key_expr), sample.payload.to_bytes(), sender)
             except Exception:  # never let a callback error reach zenoh's thread
                 pass
-        return self._keep(self.session.declare_subscriber(keyexpr, on_sample))
+        return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample)))
 
     def get(self, keyexpr: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:
         out = []
@@ -132,7 +144,7 @@ class ZenohTransport:
             except Exception:
                 pass
         return self._keep(self.session.liveliness().declare_subscriber(
-            keyexpr, on_sample, history=True))
+            keyexpr, direct(on_sample), history=True))
 
     def tokens(self, keyexpr: str, timeout: float = 1.0) -> list[str]:
         return [str(r.ok.key_expr) for r in self.session.liveliness().get(keyexpr, timeout=timeout)

@@ -1,7 +1,7 @@
 """The ``uvms`` command.
 
 Subcommands: ``db``, ``app``, ``apps``, ``validate``, ``launch``, ``scope``,
-``poke``, ``ps``, ``log``.  ``uvms COMMAND --help`` for each.
+``poke``, ``ps``, ``log``, ``trials``, ``plot``.  ``uvms COMMAND --help`` for each.
 """
 
 from __future__ import annotations
@@ -235,6 +235,9 @@ def build_parser() -> argparse.ArgumentParser:
     q.add_argument("file")
     q.add_argument("--out", required=True, help="output directory")
     q.set_defaults(func=cmd_log_csv)
+
+    from .trials import add_parsers as add_trials_parsers  # trials, plot
+    add_trials_parsers(sub)
     return parser
 
 

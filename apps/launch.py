@@ -118,6 +118,7 @@ class Launcher:
         self.alive: set[str] = set()
         self._alive_lock = threading.Lock()
         self.complete = threading.Event()
+        self.progress: dict = {}
         self.stop_requested = _Flag()
         self.transport: bus.ZenohTransport | None = None
         (run_dir / "logs").mkdir(parents=True, exist_ok=True)
@@ -163,6 +164,25 @@ class Launcher:
         raise LaunchError(f"process {child.name!r} did not come up within {timeout:g} s "
                           "(no liveliness token)")
 
+    def _on_progress(self, key: str, payload: bytes, sender=None) -> None:
+        try:
+            msg = messages.decode(payload)
+        except messages.MessageError:
+            return
+        var = key.rsplit("/", 1)[-1]
+        if var == "MISSION_PHASE" and isinstance(msg.value, str):
+            self.progress["phase"] = msg.value
+        elif var == "EE_ERROR" and isinstance(msg.value, messages.Vector):
+            self.progress["ee"] = sum(x * x for x in msg.value.data) ** 0.5
+        self.progress["t"] = max(self.progress.get("t", msg.time), msg.time)
+
+    def _show_progress(self) -> None:
+        p = self.progress
+        if "phase" not in p:
+            return
+        ee = f"  |sigma1~| {p['ee'] * 100:5.2f} cm" if "ee" in p else ""
+        self.out.note(f"t {p['t']:7.2f} s  phase {p['phase']:<10}{ee}")
+
     def _on_complete(self, key: str, payload: bytes, sender=None) -> None:
         try:
             messages.decode(payload)
@@ -182,6 +202,8 @@ class Launcher:
             self.transport.watch_tokens(keys.live_key(self.community, "*"), self._on_token)
             self.transport.subscribe(keys.var_key(self.community, "MISSION_COMPLETE"),
                                      self._on_complete)
+            for var in ("MISSION_PHASE", "EE_ERROR"):  # progress: phase, time, error
+                self.transport.subscribe(keys.var_key(self.community, var), self._on_progress)
             self._wait_up(self.db, timeout)
             for child in self.children:
                 self._spawn(child)
@@ -213,7 +235,11 @@ class Launcher:
     def _watch(self) -> int:
         started = time.monotonic()
         limit = self.settings["max_duration"]
+        next_progress = started + 1.0
         while True:
+            if time.monotonic() >= next_progress:
+                self._show_progress()
+                next_progress += 1.0
             if self.complete.is_set():
                 self.out.note("MISSION_COMPLETE: stopping")
                 return 0

@@ -153,7 +153,7 @@ def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
     # Let zenoh's callback threads take the GIL within 0.5 ms of asking (the
     # default 5 ms would add that much latency to every hop).
-    sys.setswitchinterval(5e-4)
+    sys.setswitchinterval(1e-4)
 
     def on_signal(signum, frame):
         # No locks in a signal handler: it may interrupt the main thread while

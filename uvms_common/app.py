@@ -110,7 +110,8 @@ class Mail:
 COMMON_PARAMS: tuple[Param, ...] = (
     Param("app_tick", float, 10.0, unit="Hz", help="iterate rate (AppTick)", min=0.1, max=200.0),
     Param("mode", str, "tick", help="tick: iterate at app_tick; mail: iterate when a wake "
-          "variable arrives, and at app_tick at the latest", choices=("tick", "mail")),
+          "variable arrives, else at app_tick (from 1.25 periods after the last mail)",
+          choices=("tick", "mail")),
     Param("status_period", float, 1.0, unit="s", help="period of <APP>_STATUS", min=0.05, max=60.0),
     Param("max_payload", int, messages.MAX_PAYLOAD_BYTES, unit="B",
           help="larger payloads are rejected", min=256, max=64 << 20),
@@ -322,7 +323,8 @@ class AppRuntime:
             self.clock = LockstepClock(lockstep.t0)
         self._period = 1.0 / self.config["app_tick"]
         self._mail_mode = self.config["mode"] == "mail"
-        self._wake_count = self._wake_seen = 0
+        self._wake_keys: set[str] = set()
+        self._wake_patterns: list[Callable[[str], bool]] = []
         self._subs: list = []
         self._sub_names: dict[str, str] = {}    # bus key -> declared name (exact subs)
         self._sub_types: dict[str, str | None] = {}
@@ -339,6 +341,7 @@ class AppRuntime:
         self.last_error = ""
         self._iterations = 0
         self._window_iters = 0
+        self._window_first = self._window_last = 0.0
         self._started_wall = time.monotonic()
         self._db_seen = False
         self._db_lost_at: float | None = None
@@ -353,7 +356,6 @@ class AppRuntime:
         # Runs on a transport thread: only queue.
         self._inbox.append((key, payload, sender, False))
         if wake:
-            self._wake_count += 1
             self._wake.set()
 
     def register(self, sub: Sub) -> None:
@@ -362,10 +364,14 @@ class AppRuntime:
         if keys.is_pattern(target):
             keyexpr = keys.pattern_key(self.community, target)
             self._pattern_types.append((keys.keyexpr_matcher(keyexpr), sub.type))
+            if sub.wake:
+                self._wake_patterns.append(keys.keyexpr_matcher(keyexpr))
         else:
             keyexpr = keys.var_key(self.community, target)
             self._sub_names[keyexpr] = sub.var
             self._sub_types[keyexpr] = sub.type
+            if sub.wake:
+                self._wake_keys.add(keyexpr)
         wake = sub.wake
         self._subs.append(self.transport.subscribe(
             keyexpr, lambda k, p, s=None: self._on_sample(k, p, s, wake)))
@@ -504,9 +510,18 @@ class AppRuntime:
             return False
         return time.monotonic() - self._db_lost_at > limit
 
+    def achieved_rate(self) -> float:
+        """Iterations per second of clock time over the last status window,
+        from the times of its first and last iteration (not the window's
+        edges, which would add up to one period of error)."""
+        n = self._window_iters
+        if n >= 2 and self._window_last > self._window_first:
+            return (n - 1) / (self._window_last - self._window_first)
+        elapsed = self.clock.now() - self._window_start
+        return n / elapsed if elapsed > 0 else 0.0
+
     def status(self) -> messages.Status:
-        elapsed = max(self.clock.now() - self._window_start, 1e-9)
-        rate = self._window_iters / elapsed
+        rate = self.achieved_rate()
         return messages.Status(
             app=self.instance, kind=self.app_cls.NAME,
             uptime=time.monotonic() - self._started_wall,
@@ -529,8 +544,15 @@ class AppRuntime:
             self._guard("on_new_mail", self.app.on_new_mail, mail)
         return mail
 
+    def _is_wake(self, key: str) -> bool:
+        return key in self._wake_keys or any(m(key) for m in self._wake_patterns)
+
     def tick(self) -> None:
         """Run ``iterate`` once."""
+        now = self.clock.now()
+        if self._window_iters == 0:
+            self._window_first = now
+        self._window_last = now
         self._guard("iterate", self.app.iterate)
         self._iterations += 1
         self._window_iters += 1
@@ -538,13 +560,16 @@ class AppRuntime:
     def cycle(self, now: float) -> None:
         """One pass of the loop at clock time ``now``: deliver mail, iterate if
         due (or, in mail mode, if wake mail came), publish status if due."""
-        self.poll()
-        woke = self._mail_mode and self._wake_count != self._wake_seen
-        self._wake_seen = self._wake_count
+        mail = self.poll()
+        woke = self._mail_mode and any(self._is_wake(m.key) for m in mail)
         if now + 1e-9 >= self._next_tick or woke:
             self.tick()
-            if woke:            # in mail mode the tick is a fallback: "at the latest"
-                self._next_tick = now + self._period
+            if woke:
+                # In mail mode the tick is a fallback for when mail stops: one
+                # period and a quarter after the last mail, then every period.
+                # It keeps the nominal rate through gaps without racing mail
+                # that arrives a little late.
+                self._next_tick = now + 1.25 * self._period
             else:
                 self._next_tick += self._period
                 if self._next_tick < now:        # fell behind: skip, never burst

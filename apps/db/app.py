@@ -28,6 +28,8 @@ from uvms_common.errors import MessageError
 from uvms_common.params import Param
 from uvms_common.store import VariableStore
 
+from ..bus import direct
+
 
 class Db(App):
     NAME = "db"
@@ -61,7 +63,7 @@ class Db(App):
         self._lock = threading.Lock()
         session: zenoh.Session = self._rt.transport.session
         prefix = f"{keys.PREFIX}/{self.community}"
-        self._sub = session.declare_subscriber(f"{prefix}/**", self._on_sample)
+        self._sub = session.declare_subscriber(f"{prefix}/**", direct(self._on_sample))
         self._queryable = session.declare_queryable(f"{prefix}/**", self._on_query,
                                                     complete=True)
         self._rt.transport.watch_tokens(keys.live_key(self.community, "*"), self._on_token)

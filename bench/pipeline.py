@@ -1,0 +1,213 @@
+"""The pulley mission's pipeline: speed, latency and memory.
+
+1. lockstep over the bus: ``missions/pulley.yaml`` launched with every
+   process separate; real-time factor = simulated time / wall time from the
+   first NAV_TRUTH to MISSION_COMPLETE (goal >= 10x);
+2. in-process: the same mission on the in-memory bus (goal >= 50x);
+3. realtime: ``missions/pulley_realtime.yaml``; pose-to-thrust latency, from
+   the arrival of each MOCAP_POSE to the arrival of the THRUSTER_CMD computed
+   from it, both seen by this script's own session on the same router
+   (goal p99 <= 5 ms), and the control loop's rate from its status;
+4. the peak RSS (VmHWM) of every process of the over-the-bus runs.
+
+Prints the figures and writes ``bench/results/pipeline.json``.
+``--quick`` skips the 36 s realtime run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from apps import bus  # noqa: E402
+from apps.registry import app_class  # noqa: E402
+from uvms_common import messages  # noqa: E402
+from uvms_common.inprocess import run_in_process  # noqa: E402
+from uvms_common.mission import load_mission  # noqa: E402
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _process_rss(path: str) -> dict[str, int]:
+    """VmHWM (kB) of each live process whose command line names ``path``."""
+    out = {}
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+            if path.encode() not in cmd:
+                continue
+            args = [c.decode() for c in cmd]
+            name = args[args.index("--name") + 1] if "--name" in args else args[3]
+            for line in (d / "status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    out[name] = int(line.split()[1])
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
+class Watcher:
+    """A bus session in this process that timestamps chosen variables."""
+
+    def __init__(self, port: int, community: str, variables: list[str]):
+        self.t = None
+        self.port, self.community, self.variables = port, community, variables
+        self.samples: dict[str, list] = {v: [] for v in variables}
+        self.lock = threading.Lock()
+
+    def connect(self, deadline: float):
+        while True:
+            try:
+                self.t = bus.ZenohTransport.connect([bus.endpoint(self.port)], sender="bench")
+                break
+            except bus.BusError:
+                if time.monotonic() > deadline:
+                    raise
+        for v in self.variables:
+            key = f"uvms/{self.community}/{v}"
+            self.t.subscribe(key, lambda k, p, s=None, v=v: self._on(v, p))
+
+    def _on(self, var, payload):
+        now = time.perf_counter()
+        try:
+            msg = messages.decode(payload)
+        except messages.MessageError:
+            return
+        with self.lock:
+            self.samples[var].append((now, msg))
+
+    def close(self):
+        if self.t is not None:
+            self.t.close()
+
+
+def _launch(mission: str, port: int, out: Path, watch: list[str], extra=()) -> tuple[Watcher, dict]:
+    overrides = [f"global.port={port}", *extra]
+    cmd = [sys.executable, "-m", "apps.cli", "launch", mission, "--out", str(out)]
+    for o in overrides:
+        cmd += ["--set", o]
+    out.mkdir(parents=True, exist_ok=True)
+    log = open(out / "bench-launch.log", "w")
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
+    w = Watcher(port, load_mission(mission, app_lookup=app_class).settings["community"], watch)
+    rss: dict[str, int] = {}
+    try:
+        w.connect(time.monotonic() + 60)
+        while proc.poll() is None:
+            for k, v in _process_rss(mission).items():
+                rss[k] = max(rss.get(k, 0), v)
+            time.sleep(0.5)
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+        proc.wait(60)
+        w.close()
+    if proc.returncode != 0:
+        raise SystemExit(f"launch of {mission} failed ({proc.returncode}); see {out}/bench-launch.log")
+    return w, rss
+
+
+def lockstep_bus(tmp: Path) -> dict:
+    mission = str(ROOT / "missions" / "pulley.yaml")
+    w, rss = _launch(mission, _free_port(), tmp / "lockstep", ["NAV_TRUTH", "MISSION_COMPLETE"])
+    first, done = w.samples["NAV_TRUTH"][0], w.samples["MISSION_COMPLETE"][0]
+    wall = done[0] - first[0]
+    sim = done[1].time - first[1].time
+    return {"sim_s": sim, "wall_s": wall, "real_time_factor": sim / wall,
+            "steps": len(w.samples["NAV_TRUTH"]), "ms_per_step": 1e3 * wall / max(
+                1, round(sim / 0.02)), "goal": 10.0, "peak_rss_kb": rss}
+
+
+def in_process() -> dict:
+    m = load_mission(ROOT / "missions" / "pulley.yaml", app_lookup=app_class)
+    runs = [run_in_process(m, app_lookup=app_class, record=False) for _ in range(3)]
+    best = max(runs, key=lambda r: r.real_time_factor)
+    return {"sim_s": best.sim_time, "wall_s": best.wall,
+            "real_time_factor": best.real_time_factor,
+            "real_time_factor_median": float(np.median([r.real_time_factor for r in runs])),
+            "goal": 50.0}
+
+
+def realtime(tmp: Path) -> dict:
+    mission = str(ROOT / "missions" / "pulley_realtime.yaml")
+    w, rss = _launch(mission, _free_port(), tmp / "realtime",
+                     ["MOCAP_POSE", "THRUSTER_CMD", "KINEMATIC_CONTROLLER_STATUS"])
+    poses = [t for t, _ in w.samples["MOCAP_POSE"]]
+    cmds = [t for t, _ in w.samples["THRUSTER_CMD"]]
+    lat = []
+    j = 0
+    for i, tp in enumerate(poses):
+        nxt = poses[i + 1] if i + 1 < len(poses) else float("inf")
+        while j < len(cmds) and cmds[j] <= tp:
+            j += 1
+        if j < len(cmds) and cmds[j] < nxt:  # the command computed from this pose
+            lat.append((cmds[j] - tp) * 1e3)
+    rates = [m.value.tick_hz for _, m in w.samples["KINEMATIC_CONTROLLER_STATUS"]
+             if m.value.extra.get("enabled")]
+    a = np.asarray(lat)
+    return {"latency_ms": {"n": int(a.size), "p50": float(np.percentile(a, 50)),
+                           "p99": float(np.percentile(a, 99)), "max": float(a.max())},
+            "goal_p99_ms": 5.0,
+            "control_rate_hz": {"median": float(np.median(rates)), "min": float(min(rates)),
+                                "max": float(max(rates)), "reports": len(rates)},
+            "peak_rss_kb": rss}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="skip the realtime run")
+    args = ap.parse_args()
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        report = {"benchmark": "pipeline", "cpu_count": os.cpu_count(),
+                  "in_process": in_process(), "lockstep_bus": lockstep_bus(tmp)}
+        if not args.quick:
+            report["realtime"] = realtime(tmp)
+    ip, ls = report["in_process"], report["lockstep_bus"]
+    print("pulley mission (35.5 s of simulated time)")
+    print(f"  lockstep over the bus : {ls['real_time_factor']:6.1f}x real time "
+          f"({ls['ms_per_step']:.2f} ms per 20 ms step; goal >= 10x: "
+          f"{'met' if ls['real_time_factor'] >= 10 else 'NOT met'})")
+    print(f"  in-process            : {ip['real_time_factor']:6.1f}x real time "
+          f"(median of 3 {ip['real_time_factor_median']:.1f}x; goal >= 50x: "
+          f"{'met' if ip['real_time_factor'] >= 50 else 'NOT met'})")
+    if "realtime" in report:
+        rt = report["realtime"]
+        lat, rate = rt["latency_ms"], rt["control_rate_hz"]
+        print(f"  realtime pose->thrust : p50 {lat['p50']:.2f} ms  p99 {lat['p99']:.2f} ms "
+              f"(n {lat['n']}; goal p99 <= 5 ms: {'met' if lat['p99'] <= 5 else 'NOT met'})")
+        print(f"  realtime control rate : median {rate['median']:.2f} Hz, "
+              f"min {rate['min']:.2f}, max {rate['max']:.2f} (goal 50 Hz +- 2 %)")
+    print("  peak RSS per process (MB), lockstep run"
+          + (" / realtime run" if "realtime" in report else "") + ":")
+    for name, kb in sorted(ls["peak_rss_kb"].items()):
+        other = report.get("realtime", {}).get("peak_rss_kb", {}).get(name)
+        print(f"    {name:22s} {kb / 1024:6.1f}" + (f" / {other / 1024:6.1f}" if other else ""))
+    dest = ROOT / "bench" / "results" / "pipeline.json"
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    dest.write_text(json.dumps(report, indent=2))
+    print(f"  written: {dest.relative_to(ROOT)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
