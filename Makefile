@@ -2,7 +2,7 @@
 PYTHON ?= $(shell command -v python3.11 || command -v python3)
 VENV   ?= .venv
 BIN    := $(VENV)/bin
-MISSION ?= missions/demo.yaml
+MISSION ?= missions/pulley.yaml
 
 .PHONY: run test bench venv venv-dev clean
 
