@@ -126,7 +126,8 @@ def cmd_validate(args) -> int:
 def cmd_launch(args) -> int:
     from .launch import launch
     from .results import summarise
-    return launch(args.file, out=args.out, overrides=args.overrides, summarise=summarise)
+    return launch(args.file, out=args.out, overrides=args.overrides, summarise=summarise,
+                  in_process=args.in_process)
 
 
 def cmd_scope(args) -> int:
@@ -203,6 +204,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("launch", help="run a mission (the pAntler)")
     p.add_argument("file")
     p.add_argument("--out", help="run directory (default runs/<mission>-<UTC time>)")
+    p.add_argument("--in-process", action="store_true",
+                   help="run the clocked processes in this process, in lockstep, on an "
+                        "in-memory bus (same results as over the bus, faster; no db)")
     _add_set(p)
     p.set_defaults(func=cmd_launch)
 

@@ -310,16 +310,46 @@ class Launcher:
                 c.proc.wait(2.0)
 
 
+def launch_in_process(mission: Mission, run_dir: Path, stream: TextIO) -> int:
+    """Run a mission's clocked processes in this process (lockstep) and write
+    what the logger would have: ``<run>/log.mcap``."""
+    from uvms_common.inprocess import run_in_process
+    from uvms_common.mcaplog import LogWriter
+    stream.write(f"mission {mission.name}: in-process lockstep, run directory {run_dir}\n")
+    run = run_in_process(mission, app_lookup=app_class, exclude=lambda var: False, typed=True,
+                         log=lambda line: stream.write(line + "\n"))
+    with LogWriter(run_dir / "log.mcap", community=mission.settings["community"],
+                   overwrite=True) as log:
+        for var, t, value, type_name, source, seq in run.typed_records:
+            log.write(var, messages.Message(type_name, messages.coerce(type_name, value), t,
+                                            source, seq))
+    stream.write(f"{run.sim_time:.2f} s simulated in {run.wall:.2f} s "
+                 f"({run.real_time_factor:.1f}x real time), {len(run.records)} messages\n")
+    return 0
+
+
 def launch(path: str, *, out: str | None = None, overrides=(), stream: TextIO = sys.stdout,
-           summarise: Callable[[Path, TextIO], None] | None = None) -> int:
-    """Run a mission; returns the exit code (see module docstring)."""
+           summarise: Callable[[Path, TextIO], None] | None = None,
+           in_process: bool = False) -> int:
+    """Run a mission; returns the exit code (see module docstring).
+
+    ``in_process`` runs the clocked processes in this process on the
+    in-memory bus instead (lockstep; the same results, no db, no children).
+    """
     mission = load_mission(path, overrides=overrides, app_lookup=app_class)
     run_dir = Path(out) if out else default_run_dir(mission)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "launch.json").write_text(json.dumps({
         "mission": str(mission.path), "name": mission.name, "overrides": list(overrides),
-        "settings": mission.settings, "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
+        "settings": mission.settings, "in_process": in_process,
+        "started_utc": _dt.datetime.now(_dt.timezone.utc).isoformat(),
     }, indent=2))
+    if in_process:
+        code = launch_in_process(mission, run_dir, stream)
+        if summarise is not None:
+            summarise(run_dir, stream)
+        stream.write(f"run directory: {run_dir}\n")
+        return code
     launcher = Launcher(mission, run_dir, stream=stream)
 
     def on_signal(signum, frame):

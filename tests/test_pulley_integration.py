@@ -109,6 +109,7 @@ def test_realtime_rate_and_fail_safe_when_the_controller_dies(procs, tmp_path, p
             if st and st.extra.get("enabled") and st.extra.get("outputs", 0) > 150:
                 return st
         st = wait_for(rates, 60, what="the kinematic controller to control for 3 s")
+        print(f"control loop rate {st.tick_hz} Hz")
         assert abs(st.tick_hz - 50.0) <= 0.02 * 50.0, st.tick_hz
         # Kill it mid-run.
         (pid,) = pids_with(str(mission), "--name kinematic_controller")

@@ -110,7 +110,7 @@ class Mail:
 COMMON_PARAMS: tuple[Param, ...] = (
     Param("app_tick", float, 10.0, unit="Hz", help="iterate rate (AppTick)", min=0.1, max=200.0),
     Param("mode", str, "tick", help="tick: iterate at app_tick; mail: iterate when a wake "
-          "variable arrives, else at app_tick (from 1.25 periods after the last mail)",
+          "variable arrives, else at app_tick (from 1.5 periods after the last mail)",
           choices=("tick", "mail")),
     Param("status_period", float, 1.0, unit="s", help="period of <APP>_STATUS", min=0.05, max=60.0),
     Param("max_payload", int, messages.MAX_PAYLOAD_BYTES, unit="B",
@@ -340,8 +340,7 @@ class AppRuntime:
         self.errors = 0
         self.last_error = ""
         self._iterations = 0
-        self._window_iters = 0
-        self._window_first = self._window_last = 0.0
+        self._tick_times: collections.deque = collections.deque()
         self._started_wall = time.monotonic()
         self._db_seen = False
         self._db_lost_at: float | None = None
@@ -491,7 +490,6 @@ class AppRuntime:
         if self.lockstep is not None:
             self._start_lockstep()
         now = self.clock.now()
-        self._window_start = now
         self._next_tick = now + self._period
         self._next_status = now
         try:
@@ -510,15 +508,20 @@ class AppRuntime:
             return False
         return time.monotonic() - self._db_lost_at > limit
 
+    #: the achieved tick rate is measured over this much clock time (s)
+    RATE_WINDOW = 5.0
+
     def achieved_rate(self) -> float:
-        """Iterations per second of clock time over the last status window,
-        from the times of its first and last iteration (not the window's
-        edges, which would add up to one period of error)."""
-        n = self._window_iters
-        if n >= 2 and self._window_last > self._window_first:
-            return (n - 1) / (self._window_last - self._window_first)
-        elapsed = self.clock.now() - self._window_start
-        return n / elapsed if elapsed > 0 else 0.0
+        """Iterations per second of clock time over the last ``RATE_WINDOW``
+        seconds, from the times of the first and last iteration in it (not
+        the window's edges, which would add up to one period of error)."""
+        times = self._tick_times
+        horizon = self.clock.now() - self.RATE_WINDOW
+        while times and times[0] < horizon:
+            times.popleft()
+        if len(times) >= 2 and times[-1] > times[0]:
+            return (len(times) - 1) / (times[-1] - times[0])
+        return 0.0
 
     def status(self) -> messages.Status:
         rate = self.achieved_rate()
@@ -534,8 +537,6 @@ class AppRuntime:
 
     def _publish_status(self) -> None:
         self.notify(self.status_var, self.status(), "status")
-        self._window_start = self.clock.now()
-        self._window_iters = 0
 
     def poll(self) -> list[Mail]:
         """Deliver the queued mail to ``on_new_mail``; returns it."""
@@ -549,13 +550,9 @@ class AppRuntime:
 
     def tick(self) -> None:
         """Run ``iterate`` once."""
-        now = self.clock.now()
-        if self._window_iters == 0:
-            self._window_first = now
-        self._window_last = now
+        self._tick_times.append(self.clock.now())
         self._guard("iterate", self.app.iterate)
         self._iterations += 1
-        self._window_iters += 1
 
     def cycle(self, now: float) -> None:
         """One pass of the loop at clock time ``now``: deliver mail, iterate if
@@ -566,10 +563,10 @@ class AppRuntime:
             self.tick()
             if woke:
                 # In mail mode the tick is a fallback for when mail stops: one
-                # period and a quarter after the last mail, then every period.
+                # and a half periods after the last mail, then every period.
                 # It keeps the nominal rate through gaps without racing mail
                 # that arrives a little late.
-                self._next_tick = now + 1.25 * self._period
+                self._next_tick = now + 1.5 * self._period
             else:
                 self._next_tick += self._period
                 if self._next_tick < now:        # fell behind: skip, never burst

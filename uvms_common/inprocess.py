@@ -26,6 +26,8 @@ from .mission import Mission
 class InProcessRun:
     """What an in-process run produced."""
     records: list = field(default_factory=list)     # (variable, time, value builtins)
+    #: with ``typed=True``: (variable, time, value, type, source, seq)
+    typed_records: list = field(default_factory=list)
     steps: int = 0
     sim_time: float = 0.0
     wall: float = 0.0
@@ -39,6 +41,7 @@ class InProcessRun:
 def run_in_process(mission: Mission, *, app_lookup: Callable[..., type],
                    max_sim_time: float = 600.0, record: bool = True,
                    exclude: Callable[[str], bool] = lambda var: var.endswith("_STATUS"),
+                   typed: bool = False,
                    log: Callable[[str], None] | None = None) -> InProcessRun:
     """Run ``mission``'s clocked processes in lockstep until MISSION_COMPLETE.
 
@@ -53,6 +56,8 @@ def run_in_process(mission: Mission, *, app_lookup: Callable[..., type],
         Simulated seconds after which the run is abandoned (s).
     record : bool
         Keep every published variable (except those ``exclude`` names).
+    typed : bool
+        Also keep each record's type, source and seq (``typed_records``).
     log : callable, optional
         Where the apps' diagnostics go.
 
@@ -77,7 +82,10 @@ def run_in_process(mission: Mission, *, app_lookup: Callable[..., type],
         if var == "MISSION_COMPLETE":
             complete.append(msg.time)
         if record and not exclude(var):
-            out.records.append((var, msg.time, messages.to_builtins(msg.value)))
+            value = messages.to_builtins(msg.value)
+            out.records.append((var, msg.time, value))
+            if typed:
+                out.typed_records.append((var, msg.time, value, msg.type, msg.source, msg.seq))
     hub.transport().subscribe(f"{keys.PREFIX}/{community}/**", tap)
 
     runtimes = []
