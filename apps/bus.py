@@ -117,11 +117,12 @@ class ZenohTransport:
         return lambda payload: pub.put(payload, attachment=attachment)
 
     def subscribe(self, keyexpr: str, callback):
+        # Runs on zenoh's thread while it holds the GIL: keep it short (the
+        # sender's name is read only when a payload is rejected, see
+        # sender_name).
         def on_sample(sample):
             try:
-                att = sample.attachment
-                sender = att.to_bytes().decode(errors="replace") if att is not None else None
-                callback(str(sample.key_expr), sample.payload.to_bytes(), sender)
+                callback(str(sample.key_expr), sample.payload.to_bytes(), sample.attachment)
             except Exception:  # never let a callback error reach zenoh's thread
                 pass
         return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample)))

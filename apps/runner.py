@@ -65,6 +65,16 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:
         pass
 
 
+def tune_process() -> None:
+    """Process settings of every app process.
+
+    Zenoh's callback thread and the app's thread share the GIL; a thread
+    asking for it waits up to the switch interval (5 ms by default), which
+    would add that much to a hop now and then.  0.5 ms bounds it.
+    """
+    sys.setswitchinterval(5e-4)
+
+
 def _hard_exit_later(code: int, grace: float = 2.0) -> None:
     """Exit the process after ``grace`` s even if the main thread is stuck
     (e.g. inside a zenoh call to a dead peer)."""

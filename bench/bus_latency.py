@@ -76,7 +76,9 @@ def raw_sender(port: int) -> None:
 
 def uvms_receiver(port: int, out: str) -> None:
     from apps import bus
+    from apps.runner import tune_process
     from uvms_common.app import App, AppRuntime, Sub
+    tune_process()  # as every app process does
 
     lat: list[float] = []
 
@@ -105,7 +107,9 @@ def uvms_receiver(port: int, out: str) -> None:
 
 def uvms_sender(port: int) -> None:
     from apps import bus
+    from apps.runner import tune_process
     from uvms_common.app import App, AppRuntime, Pub
+    tune_process()
 
     class Ping(App):
         NAME = "ping"
@@ -167,7 +171,7 @@ def main() -> int:
                     raise
         with tempfile.TemporaryDirectory() as tmp:
             results = {}
-            for kind in ("raw", "uvms", "raw", "uvms"):  # interleave to share machine noise
+            for kind in ("raw", "uvms") * 3:  # interleaved, to share the machine's noise
                 results.setdefault(kind, []).extend(_measure(kind, port, Path(tmp)))
     finally:
         db.terminate()

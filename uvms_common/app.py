@@ -72,6 +72,35 @@ class Pub:
     help: str = ""
 
 
+class Waker:
+    """A wake-up signal for the app thread, cheaper than ``threading.Event``.
+
+    A plain lock used as a binary semaphore: ``set`` (from any thread)
+    releases it, ``wait`` acquires it with a timeout.  Both are single C
+    calls, so a hop through the runtime costs less than with an Event's
+    Python-level condition variable.  A wake may be spurious, never lost:
+    the waiter always looks at what arrived.
+    """
+
+    __slots__ = ("_lock",)
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._lock.acquire()
+
+    def set(self) -> None:
+        try:
+            self._lock.release()
+        except RuntimeError:    # already set
+            pass
+
+    def wait(self, timeout: float) -> bool:
+        return self._lock.acquire(timeout=max(timeout, 0.0))
+
+    def clear(self) -> None:
+        """Nothing to do: ``wait`` consumes the wake."""
+
+
 @dataclass(frozen=True)
 class Lockstep:
     """A process's place in the lockstep chain.
@@ -313,7 +342,7 @@ class AppRuntime:
         self.run_dir = run_dir
 
         self._inbox: collections.deque = collections.deque()
-        self._wake = threading.Event()
+        self._wake = Waker()
         self._stop = threading.Event()
         self.exit_code = 0
         self.exit_reason = ""
@@ -350,13 +379,6 @@ class AppRuntime:
     def _bus_name(self, var: str) -> str:
         return self.remap.get(var, var)
 
-    def _on_sample(self, key: str, payload: bytes, sender: str | None = None,
-                   wake: bool = False) -> None:
-        # Runs on a transport thread: only queue.
-        self._inbox.append((key, payload, sender, False))
-        if wake:
-            self._wake.set()
-
     def register(self, sub: Sub) -> None:
         """Subscribe to ``sub`` and queue the db's current values for it."""
         target = self._bus_name(sub.var)
@@ -371,9 +393,14 @@ class AppRuntime:
             self._sub_types[keyexpr] = sub.type
             if sub.wake:
                 self._wake_keys.add(keyexpr)
-        wake = sub.wake
-        self._subs.append(self.transport.subscribe(
-            keyexpr, lambda k, p, s=None: self._on_sample(k, p, s, wake)))
+        inbox, waker = self._inbox, self._wake
+
+        def on_sample(key, payload, sender=None, wake=sub.wake):
+            # On a transport thread: only queue.
+            inbox.append((key, payload, sender, False))
+            if wake:
+                waker.set()
+        self._subs.append(self.transport.subscribe(keyexpr, on_sample))
         try:
             for key, payload in self.transport.get(keyexpr, timeout=2.0):
                 self._inbox.append((key, payload, None, True))
@@ -404,14 +431,16 @@ class AppRuntime:
             try:
                 name = self._local_name(key)
             except Exception:
-                self.rejections.add(sender or "unknown", key, "not a uvms variable key")
+                self.rejections.add(keys.sender_name(sender) or "unknown", key,
+                                    "not a uvms variable key")
                 continue
             try:
                 msg = messages.decode(payload, max_bytes=max_bytes)
             except MessageError as exc:
-                self.rejections.add(exc.source or sender or "unknown", name, exc.reason)
+                self.rejections.add(exc.source or keys.sender_name(sender) or "unknown", name,
+                                    exc.reason)
                 continue
-            source = msg.source or sender or "unknown"
+            source = msg.source or keys.sender_name(sender) or "unknown"
             last = self._last.get(key)
             if last is not None and (initial or last == (source, msg.seq)) and msg.seq:
                 continue  # a value we already delivered (query reply racing live mail)

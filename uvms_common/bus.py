@@ -91,6 +91,17 @@ def is_pattern(name: str) -> bool:
     return "*" in name
 
 
+def sender_name(sender) -> str | None:
+    """The sender a transport attached to a sample (str, bytes-like or None)."""
+    if sender is None or isinstance(sender, str):
+        return sender
+    try:
+        raw = sender.to_bytes() if hasattr(sender, "to_bytes") else bytes(sender)
+        return raw.decode(errors="replace") or None
+    except Exception:
+        return None
+
+
 # --------------------------------------------------------------------------
 class Handle(Protocol):
     def close(self) -> None: ...
