@@ -23,7 +23,6 @@ import signal
 import sys
 import threading
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Sequence
 
 from uvms_common.app import AppRuntime
@@ -185,7 +184,3 @@ def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     sys.stdout.flush()
     sys.stderr.flush()
     return code
-
-
-def default_run_dir() -> Path:
-    return Path(os.environ.get(ENV_RUN_DIR) or ".")

@@ -11,7 +11,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -19,7 +18,6 @@ import zenoh
 
 from apps import bus
 from apps.tools import snapshot
-from uvms_common import messages
 from tests.conftest import free_port, pids_with, wait_for
 
 pytestmark = pytest.mark.integration

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from uvms_common.errors import ConfigError
-from uvms_common.params import REQUIRED, Param, ParamSet, resolve
+from uvms_common.params import REQUIRED, Param, resolve
 
 PARAMS = (
     Param("rate", float, 10.0, unit="Hz", help="r", min=0.1, max=200.0),
@@ -63,11 +63,6 @@ def test_error_names_file_line_and_key():
 def test_bad_default_is_a_programming_error():
     with pytest.raises(ValueError):
         Param("x", float, "ten")
-
-
-def test_duplicate_names_are_refused():
-    with pytest.raises(TypeError, match="duplicate"):
-        ParamSet((Param("a", int, 1), Param("a", int, 2)))
 
 
 def test_describe():

@@ -20,7 +20,7 @@ from uvms_common.experiment import aggregate, analyse_run
 from uvms_common.kinematics import SeaArm
 from uvms_common.rundata import RunData
 
-from tests.test_experiment import PHASES, make_run, phase_at
+from tests.test_experiment import make_run, phase_at
 
 ROOT = Path(__file__).resolve().parents[1]
 ARM = SeaArm()

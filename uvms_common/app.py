@@ -35,7 +35,7 @@ import threading
 import time
 import traceback
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Iterable, Mapping
+from typing import Any, Callable, ClassVar, Mapping
 
 from . import bus as keys
 from . import messages
@@ -368,7 +368,6 @@ class AppRuntime:
         self.mail_in = self.mail_out = 0
         self.errors = 0
         self.last_error = ""
-        self._iterations = 0
         self._tick_times: collections.deque = collections.deque()
         self._started_wall = time.monotonic()
         self._db_seen = False
@@ -581,7 +580,6 @@ class AppRuntime:
         """Run ``iterate`` once."""
         self._tick_times.append(self.clock.now())
         self._guard("iterate", self.app.iterate)
-        self._iterations += 1
 
     def cycle(self, now: float) -> None:
         """One pass of the loop at clock time ``now``: deliver mail, iterate if

@@ -12,7 +12,7 @@ Unknown keys are errors, never silently ignored.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Iterable, Mapping
 
 from .errors import ConfigError
@@ -134,31 +134,6 @@ class _Required:
 
 #: Default of a parameter the mission file must set.
 REQUIRED = _Required()
-
-
-@dataclass(frozen=True)
-class ParamSet:
-    """An ordered, name-unique collection of :class:`Param`."""
-
-    params: tuple[Param, ...] = field(default_factory=tuple)
-
-    def __post_init__(self):
-        names = [p.name for p in self.params]
-        dupes = {n for n in names if names.count(n) > 1}
-        if dupes:
-            raise TypeError(f"duplicate parameter names: {sorted(dupes)}")
-
-    def __iter__(self):
-        return iter(self.params)
-
-    def __contains__(self, name: str) -> bool:
-        return any(p.name == name for p in self.params)
-
-    def get(self, name: str) -> Param | None:
-        return next((p for p in self.params if p.name == name), None)
-
-    def names(self) -> list[str]:
-        return [p.name for p in self.params]
 
 
 def resolve(params: Iterable[Param], config: Mapping[str, Any] | None, *,

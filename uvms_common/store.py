@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Callable, Iterable
 
 from . import messages
-from .errors import MessageError, TypeConflictError
+from .errors import TypeConflictError
 
 
 @dataclass(frozen=True, slots=True)
