@@ -72,6 +72,17 @@ class Pub:
     help: str = ""
 
 
+def _yield_gil() -> None:
+    """Let the app thread just woken take the GIL now.
+
+    Called on the transport's thread right after a wake: without it the app
+    thread wakes, finds the GIL still held by the callback's thread and
+    sleeps again until that thread hands it back, a second sleep and wake on
+    every hop.
+    """
+    time.sleep(0)
+
+
 class Waker:
     """A wake-up signal for the app thread, cheaper than ``threading.Event``.
 
@@ -399,6 +410,7 @@ class AppRuntime:
             inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
+                _yield_gil()
         self._subs.append(self.transport.subscribe(keyexpr, on_sample))
         try:
             for key, payload in self.transport.get(keyexpr, timeout=2.0):
@@ -653,6 +665,7 @@ class AppRuntime:
             if isinstance(value, float):
                 self._marker = value
                 self._wake.set()
+                _yield_gil()
         self._subs.append(self.transport.subscribe(prev_key, on_marker))
         if ls.master:
             self._members_up: set[str] = set()
