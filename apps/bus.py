@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import threading
+import time
 from typing import Callable, Sequence
 
 import zenoh
@@ -20,6 +21,14 @@ DEFAULT_PORT = 7447
 
 class BusError(UvmsError):
     """The bus could not be reached or configured."""
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago."""
+    import socket
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
 
 
 def endpoint(port: int, host: str = "127.0.0.1") -> str:
@@ -125,6 +134,10 @@ class ZenohTransport:
                 callback(str(sample.key_expr), sample.payload.to_bytes(), sample.attachment)
             except Exception:  # never let a callback error reach zenoh's thread
                 pass
+            # Hand the GIL over now: the callback may have woken the app
+            # thread, which would otherwise find the GIL still held here and
+            # sleep again until this thread returns into zenoh.
+            time.sleep(0)
         return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample)))
 
     def get(self, keyexpr: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:

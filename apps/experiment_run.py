@@ -7,7 +7,6 @@ recorded :class:`~uvms_common.rundata.RunData`.
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 from uvms_common.errors import UvmsError
@@ -15,13 +14,8 @@ from uvms_common.inprocess import run_in_process
 from uvms_common.mission import load_mission
 from uvms_common.rundata import RunData
 
+from .bus import free_port
 from .registry import app_class
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def arm_meta(mission) -> dict:
@@ -54,7 +48,7 @@ def run_one(mission: str, overrides: list[str], *, in_process: bool, out_dir: Pa
         meta.update(real_time_factor=run.real_time_factor, wall_s=run.wall)
         return RunData.from_records(run.records, meta=meta)
     from .launch import launch
-    bus_overrides = list(overrides) + [f"global.port={_free_port()}", "global.logger=true"]
+    bus_overrides = list(overrides) + [f"global.port={free_port()}", "global.logger=true"]
     with open(out_dir / "launch.log", "w") as stream:
         code = launch(mission, out=str(out_dir), overrides=bus_overrides, stream=stream)
     if code != 0:

@@ -316,7 +316,7 @@ def launch_in_process(mission: Mission, run_dir: Path, stream: TextIO) -> int:
     from uvms_common.inprocess import run_in_process
     from uvms_common.mcaplog import LogWriter
     stream.write(f"mission {mission.name}: in-process lockstep, run directory {run_dir}\n")
-    run = run_in_process(mission, app_lookup=app_class, exclude=lambda var: False, typed=True,
+    run = run_in_process(mission, app_lookup=app_class, exclude=lambda var: False,
                          log=lambda line: stream.write(line + "\n"))
     with LogWriter(run_dir / "log.mcap", community=mission.settings["community"],
                    overwrite=True) as log:
@@ -324,7 +324,7 @@ def launch_in_process(mission: Mission, run_dir: Path, stream: TextIO) -> int:
             log.write(var, messages.Message(type_name, messages.coerce(type_name, value), t,
                                             source, seq))
     stream.write(f"{run.sim_time:.2f} s simulated in {run.wall:.2f} s "
-                 f"({run.real_time_factor:.1f}x real time), {len(run.records)} messages\n")
+                 f"({run.real_time_factor:.1f}x real time), {len(run.typed_records)} messages\n")
     return 0
 
 

@@ -58,8 +58,7 @@ def snapshot(transport, community: str, patterns: Sequence[str] = ("*",),
     """Current values of the variables matching ``patterns``, from the db."""
     rows: dict[str, Row] = {}
     for pattern in patterns or ("*",):
-        ke = (keys.pattern_key if keys.is_pattern(pattern) else keys.var_key)(community, pattern)
-        for key, payload in transport.get(ke, timeout=timeout):
+        for key, payload in transport.get(keys.name_key(community, pattern), timeout=timeout):
             row = _row(key, payload, community)
             if row is not None:
                 rows[row.variable] = row
@@ -97,8 +96,7 @@ def scope(transport, community: str, patterns: Sequence[str], *, once: bool,
             with lock:
                 rows[row.variable] = row
     for pattern in patterns or ("*",):
-        ke = (keys.pattern_key if keys.is_pattern(pattern) else keys.var_key)(community, pattern)
-        transport.subscribe(ke, on_sample)
+        transport.subscribe(keys.name_key(community, pattern), on_sample)
     stop = stop or threading.Event()
     try:
         while not stop.is_set():

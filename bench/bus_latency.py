@@ -31,13 +31,6 @@ RATE = 500.0       # messages per second
 COMMUNITY = "bench"
 
 
-def _free_port() -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _percentiles(samples_us: list[float]) -> dict:
     import numpy as np
     a = np.asarray(samples_us)
@@ -155,7 +148,8 @@ def _measure(kind: str, port: int, tmp: Path) -> list[float]:
 
 def main() -> int:
     import tempfile
-    port = _free_port()
+    from apps import bus
+    port = bus.free_port()
     db = subprocess.Popen([sys.executable, "-m", "apps.cli", "db", "--port", str(port),
                            "--community", COMMUNITY], cwd=ROOT, stdout=subprocess.DEVNULL,
                           stderr=subprocess.DEVNULL)

@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import threading
@@ -36,12 +35,6 @@ from apps.registry import app_class  # noqa: E402
 from uvms_common import messages  # noqa: E402
 from uvms_common.inprocess import run_in_process  # noqa: E402
 from uvms_common.mission import load_mission  # noqa: E402
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _process_rss(path: str) -> dict[str, int]:
@@ -127,7 +120,7 @@ def _launch(mission: str, port: int, out: Path, watch: list[str], extra=()) -> t
 
 def lockstep_bus(tmp: Path) -> dict:
     mission = str(ROOT / "missions" / "pulley.yaml")
-    w, rss = _launch(mission, _free_port(), tmp / "lockstep", ["NAV_TRUTH", "MISSION_COMPLETE"])
+    w, rss = _launch(mission, bus.free_port(), tmp / "lockstep", ["NAV_TRUTH", "MISSION_COMPLETE"])
     first, done = w.samples["NAV_TRUTH"][0], w.samples["MISSION_COMPLETE"][0]
     wall = done[0] - first[0]
     sim = done[1].time - first[1].time
@@ -148,7 +141,7 @@ def in_process() -> dict:
 
 def realtime(tmp: Path) -> dict:
     mission = str(ROOT / "missions" / "pulley_realtime.yaml")
-    w, rss = _launch(mission, _free_port(), tmp / "realtime",
+    w, rss = _launch(mission, bus.free_port(), tmp / "realtime",
                      ["MOCAP_POSE", "THRUSTER_CMD", "KINEMATIC_CONTROLLER_STATUS"])
     poses = [t for t, _ in w.samples["MOCAP_POSE"]]
     cmds = [t for t, _ in w.samples["THRUSTER_CMD"]]

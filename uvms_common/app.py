@@ -72,17 +72,6 @@ class Pub:
     help: str = ""
 
 
-def _yield_gil() -> None:
-    """Let the app thread just woken take the GIL now.
-
-    Called on the transport's thread right after a wake: without it the app
-    thread wakes, finds the GIL still held by the callback's thread and
-    sleeps again until that thread hands it back, a second sleep and wake on
-    every hop.
-    """
-    time.sleep(0)
-
-
 class Waker:
     """A wake-up signal for the app thread, cheaper than ``threading.Event``.
 
@@ -272,7 +261,7 @@ def check_remap(app_cls: type[App], remap: Mapping[str, str], community: str, *,
                               f"publishes; declared: {', '.join(sorted(declared)) or 'none'}",
                               file=file, key=key, line=lines.get(key))
         try:
-            (keys.pattern_key if keys.is_pattern(name) else keys.var_key)(community, target)
+            keys.name_key(community, target)
         except Exception as exc:
             raise ConfigError(str(exc), file=file, key=key, line=lines.get(key)) from None
 
@@ -381,7 +370,6 @@ class AppRuntime:
         self.last_error = ""
         self._tick_times: collections.deque = collections.deque()
         self._started_wall = time.monotonic()
-        self._db_seen = False
         self._db_lost_at: float | None = None
         self.app: App | None = None
 
@@ -394,9 +382,10 @@ class AppRuntime:
         target = self._bus_name(sub.var)
         if keys.is_pattern(target):
             keyexpr = keys.pattern_key(self.community, target)
-            self._pattern_types.append((keys.keyexpr_matcher(keyexpr), sub.type))
+            matches = keys.keyexpr_matcher(keyexpr)
+            self._pattern_types.append((matches, sub.type))
             if sub.wake:
-                self._wake_patterns.append(keys.keyexpr_matcher(keyexpr))
+                self._wake_patterns.append(matches)
         else:
             keyexpr = keys.var_key(self.community, target)
             self._sub_names[keyexpr] = sub.var
@@ -410,7 +399,6 @@ class AppRuntime:
             inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
-                _yield_gil()
         self._subs.append(self.transport.subscribe(keyexpr, on_sample))
         try:
             for key, payload in self.transport.get(keyexpr, timeout=2.0):
@@ -515,7 +503,7 @@ class AppRuntime:
 
     def _on_db_token(self, key: str, alive: bool) -> None:
         if alive:
-            self._db_seen, self._db_lost_at = True, None
+            self._db_lost_at = None
         else:
             self._db_lost_at = time.monotonic()
 
@@ -665,7 +653,6 @@ class AppRuntime:
             if isinstance(value, float):
                 self._marker = value
                 self._wake.set()
-                _yield_gil()
         self._subs.append(self.transport.subscribe(prev_key, on_marker))
         if ls.master:
             self._members_up: set[str] = set()

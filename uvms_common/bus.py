@@ -68,6 +68,11 @@ def pattern_key(community: str, pattern: str) -> str:
     return f"{PREFIX}/{community}/{chunk}"
 
 
+def name_key(community: str, name: str) -> str:
+    """Key expression of a variable name or of a glob over names."""
+    return (pattern_key if is_pattern(name) else var_key)(community, name)
+
+
 def key_var(key: str) -> tuple[str, str]:
     """(community, variable) of a variable key."""
     parts = key.split("/")

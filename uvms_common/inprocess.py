@@ -25,13 +25,17 @@ from .mission import Mission
 @dataclass
 class InProcessRun:
     """What an in-process run produced."""
-    records: list = field(default_factory=list)     # (variable, time, value builtins)
-    #: with ``typed=True``: (variable, time, value, type, source, seq)
+    #: (variable, time, value builtins, type, source, seq)
     typed_records: list = field(default_factory=list)
     steps: int = 0
     sim_time: float = 0.0
     wall: float = 0.0
     completed: bool = False
+
+    @property
+    def records(self) -> list:
+        """``(variable, time, value)`` of every record (RunData.from_records)."""
+        return [r[:3] for r in self.typed_records]
 
     @property
     def real_time_factor(self) -> float:
@@ -41,7 +45,6 @@ class InProcessRun:
 def run_in_process(mission: Mission, *, app_lookup: Callable[..., type],
                    max_sim_time: float = 600.0, record: bool = True,
                    exclude: Callable[[str], bool] = lambda var: var.endswith("_STATUS"),
-                   typed: bool = False,
                    log: Callable[[str], None] | None = None) -> InProcessRun:
     """Run ``mission``'s clocked processes in lockstep until MISSION_COMPLETE.
 
@@ -56,8 +59,6 @@ def run_in_process(mission: Mission, *, app_lookup: Callable[..., type],
         Simulated seconds after which the run is abandoned (s).
     record : bool
         Keep every published variable (except those ``exclude`` names).
-    typed : bool
-        Also keep each record's type, source and seq (``typed_records``).
     log : callable, optional
         Where the apps' diagnostics go.
 
@@ -82,10 +83,8 @@ def run_in_process(mission: Mission, *, app_lookup: Callable[..., type],
         if var == "MISSION_COMPLETE":
             complete.append(msg.time)
         if record and not exclude(var):
-            value = messages.to_builtins(msg.value)
-            out.records.append((var, msg.time, value))
-            if typed:
-                out.typed_records.append((var, msg.time, value, msg.type, msg.source, msg.seq))
+            out.typed_records.append((var, msg.time, messages.to_builtins(msg.value),
+                                      msg.type, msg.source, msg.seq))
     hub.transport().subscribe(f"{keys.PREFIX}/{community}/**", tap)
 
     runtimes = []
