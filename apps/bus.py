@@ -8,6 +8,7 @@ gossip off, so nothing leaves loopback unless a mission file says so.
 from __future__ import annotations
 
 import json
+import math
 import threading
 import time
 from typing import Callable, Sequence
@@ -91,6 +92,165 @@ class _Handle:
         obj, self._obj = self._obj, None
         if obj is not None:
             try:
+                (obj.close if isinstance(obj, ChannelWaker) else obj.undeclare)()
+            except Exception:
+                pass
+
+
+#: attachment of a wake-up put from :meth:`ChannelWaker.set`
+_NUDGE = b"@uvms-nudge"
+#: prefix of the attachment of a timeout put (followed by the wait's number)
+_TIMER = b"@uvms-timer:"
+
+
+class ChannelWaker:
+    """The app thread's wait, done inside zenoh.
+
+    A :class:`uvms_common.app.Waker` for the Zenoh transport.  The app
+    thread blocks in a FIFO channel's ``recv`` without the GIL, and the
+    *fast key*'s samples (the app's first wake variable, or in lockstep the
+    previous process's step marker) go into that channel straight from
+    zenoh's network thread, which never takes the GIL for them.  A hop then
+    costs one thread wake-up instead of a wake-up followed by a wait for the
+    GIL held by the callback that woke it (bench/bus_latency.py: about
+    50 us less per hop).
+
+    The other ways to wake the thread are session-local puts on the same
+    key, which reach this channel and nothing else (not the db, not other
+    apps): :meth:`set` (a stop, mail on another wake variable) and a timer
+    thread that ends a :meth:`wait` when its timeout passes.  Samples taken
+    from the channel are handed, on the app thread, to the callback given
+    to :meth:`route` (the runtime's queueing callback).
+
+    Parameters
+    ----------
+    session : zenoh.Session
+    keyexpr : str
+        The fast key (an exact key, not a pattern).
+    capacity : int
+        Samples the channel holds while the app is busy; when it is full,
+        zenoh's network thread waits (back-pressure, never a loss).
+    """
+
+    def __init__(self, session: "zenoh.Session", keyexpr: str, *, capacity: int = 4096):
+        self.keyexpr = keyexpr
+        self._sub = session.declare_subscriber(keyexpr, zenoh.handlers.FifoChannel(capacity))
+        self._local = session.declare_publisher(
+            keyexpr, allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        self._route: Callable | None = None
+        self._cond = threading.Condition(threading.Lock())
+        self._deadline = math.inf       # monotonic time at which the current wait ends
+        self._gen = 0                   # number of the current wait
+        self._timer_until = math.inf    # what the timer thread sleeps until
+        self._closed = False
+        self._timer = threading.Thread(target=self._run_timer, name="uvms-waker-timer",
+                                       daemon=True)
+        self._timer.start()
+
+    def route(self, callback: Callable) -> "ChannelWaker":
+        """Hand the fast key's samples to ``callback(key, payload, sender)``."""
+        self._route = callback
+        return self
+
+    def set(self) -> None:
+        """Wake the waiting thread (from any thread); a wake is never lost."""
+        try:
+            self._local.put(b"", attachment=_NUDGE)
+        except Exception:   # closed: nobody waits any more
+            pass
+
+    def clear(self) -> None:
+        """Nothing to do: :meth:`wait` consumes the wake."""
+
+    def wait(self, timeout: float) -> bool:
+        """Block until a sample or a :meth:`set` arrives, or ``timeout`` (s) passes.
+
+        Returns
+        -------
+        bool
+            False if the wait ended by its timeout alone.
+        """
+        woke = False
+        sub = self._sub
+        while (sample := sub.try_recv()) is not None:   # what came while busy
+            woke = self._take(sample, None) or woke
+        if woke or timeout <= 0:
+            return woke
+        gen = self._arm(time.monotonic() + timeout)
+        try:
+            while True:
+                try:
+                    sample = sub.recv()                 # blocks without the GIL
+                except Exception:   # the channel is gone (closing): a short timeout
+                    time.sleep(min(timeout, 0.05))
+                    return False
+                taken = self._take(sample, gen)
+                if taken is not None:
+                    break
+            while (sample := sub.try_recv()) is not None:
+                taken = self._take(sample, None) or taken
+        finally:
+            self._disarm()
+        return taken
+
+    def _take(self, sample, gen: int | None) -> bool | None:
+        """Route one sample.  True: mail or a wake; False: this wait's
+        timeout; None: the timeout of an earlier wait (ignored)."""
+        att = sample.attachment
+        payload = sample.payload.to_bytes()
+        if att is not None and not payload:
+            tag = att.to_bytes()
+            if tag == _NUDGE:
+                return True
+            if tag.startswith(_TIMER):
+                return False if gen is not None and tag == _TIMER + str(gen).encode() else None
+        route = self._route
+        if route is not None:
+            try:
+                route(self.keyexpr, payload, att)      # an exact key: no need to ask
+            except Exception:   # as for a callback: never end the app thread here
+                pass
+        return True
+
+    def _arm(self, deadline: float) -> int:
+        with self._cond:
+            self._gen += 1
+            self._deadline = deadline
+            if deadline < self._timer_until:    # only an earlier end needs the timer awake
+                self._cond.notify()
+            return self._gen
+
+    def _disarm(self) -> None:
+        # No lock: one attribute store is atomic, and a timer that read the
+        # old deadline puts a timeout of this wait's number, which the next
+        # wait ignores.
+        self._deadline = math.inf
+
+    def _run_timer(self) -> None:
+        cond = self._cond
+        while True:
+            with cond:
+                while True:
+                    if self._closed:
+                        return
+                    now = time.monotonic()
+                    if self._deadline <= now:
+                        gen, self._deadline = self._gen, math.inf
+                        break
+                    self._timer_until = self._deadline
+                    cond.wait(None if self._deadline == math.inf else self._deadline - now)
+                    self._timer_until = math.inf
+            try:   # outside the lock: a full channel may make the put wait
+                self._local.put(b"", attachment=_TIMER + str(gen).encode())
+            except Exception:
+                return
+
+    def close(self) -> None:
+        with self._cond:
+            self._closed = True
+            self._cond.notify()
+        for obj in (self._sub, self._local):
+            try:
                 obj.undeclare()
             except Exception:
                 pass
@@ -139,6 +299,13 @@ class ZenohTransport:
             # sleep again until this thread returns into zenoh.
             time.sleep(0)
         return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample)))
+
+    def waker(self, keyexpr: str) -> ChannelWaker:
+        """A :class:`ChannelWaker` whose fast key is ``keyexpr``."""
+        w = ChannelWaker(self.session, keyexpr)
+        with self._lock:
+            self._handles.append(_Handle(w))
+        return w
 
     def get(self, keyexpr: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:
         out = []

@@ -26,7 +26,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-N = 2000
+N = 1000           # messages per round
+ROUNDS = 6         # rounds per path, raw and uvms taking turns
 RATE = 500.0       # messages per second
 COMMUNITY = "bench"
 
@@ -165,7 +166,9 @@ def main() -> int:
                     raise
         with tempfile.TemporaryDirectory() as tmp:
             results = {}
-            for kind in ("raw", "uvms") * 3:  # interleaved, to share the machine's noise
+            # Short rounds taking turns, so that both paths see the same drift
+            # in the machine's load.
+            for kind in ("raw", "uvms") * ROUNDS:
                 results.setdefault(kind, []).extend(_measure(kind, port, Path(tmp)))
     finally:
         db.terminate()

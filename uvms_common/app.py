@@ -30,12 +30,13 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import sys
 import threading
 import time
 import traceback
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Mapping
+from typing import Any, Callable, ClassVar, Mapping, NamedTuple
 
 from . import bus as keys
 from . import messages
@@ -122,9 +123,9 @@ class Lockstep:
     stall_warning: float = 10.0
 
 
-@dataclass(frozen=True, slots=True)
-class Mail:
-    """One delivered variable (MOOS's CMOOSMsg)."""
+class Mail(NamedTuple):
+    """One delivered variable (MOOS's CMOOSMsg); immutable, and a named
+    tuple because one is built per delivery."""
     name: str
     type: str
     value: Any
@@ -399,7 +400,11 @@ class AppRuntime:
             inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
-        self._subs.append(self.transport.subscribe(keyexpr, on_sample))
+        if keyexpr == getattr(waker, "keyexpr", None):
+            # The waker's fast key: its samples reach us through the wait itself.
+            waker.route(functools.partial(on_sample, wake=False))
+        else:
+            self._subs.append(self.transport.subscribe(keyexpr, on_sample))
         try:
             for key, payload in self.transport.get(keyexpr, timeout=2.0):
                 self._inbox.append((key, payload, None, True))
@@ -510,6 +515,11 @@ class AppRuntime:
     def start(self) -> App:
         """Create the app, announce it, register its mail and run on_startup."""
         self.app = self.app_cls(self)
+        fast = self._fast_key()
+        make_waker = getattr(self.transport, "waker", None)
+        if fast is not None and make_waker is not None:
+            self._wake = make_waker(fast)
+            self._subs.append(self._wake)
         if self.config["db_timeout"] > 0:
             self._db_watch = self.transport.watch_tokens(
                 keys.live_key(self.community, "db"), self._on_db_token)
@@ -529,6 +539,21 @@ class AppRuntime:
         # Announced last: once the token shows, the app is subscribed and ready.
         self._token = self.transport.token(keys.live_key(self.community, self.instance))
         return self.app
+
+    def _fast_key(self) -> str | None:
+        """The key whose mail ends most waits: in lockstep the previous
+        process's step marker, in mail mode the first exact wake variable.
+        A transport with a ``waker`` delivers it to the waiting thread
+        directly (see apps.bus.ChannelWaker)."""
+        if self.lockstep is not None:
+            return keys.lockstep_key(self.community, self.lockstep.prev)
+        if not self._mail_mode:
+            return None
+        for sub in self.app_cls.SUBSCRIBES:
+            target = self._bus_name(sub.var)
+            if sub.wake and not keys.is_pattern(target):
+                return keys.var_key(self.community, target)
+        return None
 
     def _db_gone(self) -> bool:
         limit = self.config["db_timeout"]
@@ -645,15 +670,21 @@ class AppRuntime:
         self._marker_pub = self.transport.publisher(keys.lockstep_key(self.community,
                                                                        self.instance))
 
-        def on_marker(key, payload, sender=None):
+        waker = self._wake
+
+        def on_marker(key, payload, sender=None, wake=True):
             try:
                 value = messages.decode(payload).value
             except MessageError:
                 return
             if isinstance(value, float):
                 self._marker = value
-                self._wake.set()
-        self._subs.append(self.transport.subscribe(prev_key, on_marker))
+                if wake:
+                    waker.set()
+        if prev_key == getattr(waker, "keyexpr", None):
+            waker.route(functools.partial(on_marker, wake=False))
+        else:
+            self._subs.append(self.transport.subscribe(prev_key, on_marker))
         if ls.master:
             self._members_up: set[str] = set()
 

@@ -19,8 +19,9 @@ with a reason; nothing malformed reaches an app.
 from __future__ import annotations
 
 import math
+import operator
 from dataclasses import dataclass
-from typing import Annotated, Any
+from typing import Annotated, Any, NamedTuple, Union
 
 import msgspec
 
@@ -36,6 +37,40 @@ def _vec(n_min: int, n_max: int | None = None):
 
 
 def _check_finite(obj: msgspec.Struct) -> None:
+    # Fast path: the sum of every number is finite only if each one is (or
+    # the sum overflowed, which the field-by-field check below clears).
+    scalars, lists = _number_getters(type(obj))
+    try:
+        total = sum(scalars(obj)) + sum(map(sum, lists(obj)))
+        if total - total == 0.0:
+            return
+    except TypeError:   # not numbers: let the check below name the field
+        pass
+    _check_each_finite(obj)
+
+
+def _tuple_getter(names: list[str]):
+    if not names:
+        return lambda obj: ()
+    get = operator.attrgetter(*names)
+    return (lambda obj: (get(obj),)) if len(names) == 1 else get
+
+
+_GETTERS: dict[type, tuple] = {}
+
+
+def _number_getters(cls: type) -> tuple:
+    """Getters of a struct's scalar and list fields (bools count as numbers)."""
+    getters = _GETTERS.get(cls)
+    if getters is None:
+        hints = msgspec.structs.fields(cls)
+        scalars = [f.name for f in hints if f.type in (float, int, bool)]
+        lists = [f.name for f in hints if f.type not in (float, int, bool)]
+        getters = _GETTERS[cls] = (_tuple_getter(scalars), _tuple_getter(lists))
+    return getters
+
+
+def _check_each_finite(obj: msgspec.Struct) -> None:
     for field in obj.__struct_fields__:
         v = getattr(obj, field)
         if isinstance(v, float):
@@ -184,9 +219,8 @@ class _OutEnvelope(msgspec.Struct, kw_only=True):
     seq: int
 
 
-@dataclass(frozen=True, slots=True)
-class Message:
-    """A decoded bus variable."""
+class Message(NamedTuple):
+    """A decoded bus variable (immutable)."""
     type: str
     value: Any
     time: float
@@ -197,6 +231,19 @@ class Message:
 _env_decoder = msgspec.json.Decoder(Envelope)
 _decoders = {name: msgspec.json.Decoder(t.py) for name, t in TYPES.items()}
 _encoder = msgspec.json.Encoder()
+
+
+def _typed_envelope(t: MsgType) -> type:
+    # The envelope of one type, tagged by its "type" field, so that one
+    # decoder pass over a union of them checks the envelope and the value.
+    return msgspec.defstruct(
+        f"Envelope_{t.name}", [("value", t.py), ("time", float, 0.0), ("source", str, ""),
+                               ("seq", int, 0)],
+        tag_field="type", tag=t.name, forbid_unknown_fields=True, kw_only=True,
+        namespace={"type_name": t.name})
+
+
+_one_pass_decoder = msgspec.json.Decoder(Union[tuple(_typed_envelope(t) for t in TYPES.values())])
 
 
 def type_of(value: Any) -> str:
@@ -271,6 +318,14 @@ def decode(payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> Message:
     """
     if len(payload) > max_bytes:
         raise MessageError(f"payload of {len(payload)} bytes exceeds {max_bytes}")
+    try:
+        env = _one_pass_decoder.decode(payload)
+    except msgspec.DecodeError:
+        pass    # decode again in two passes, for a reason that names the part at fault
+    else:
+        if not math.isfinite(env.time):
+            raise MessageError("time is not finite", source=env.source or None)
+        return Message(env.type_name, env.value, env.time, env.source, env.seq)
     try:
         env = _env_decoder.decode(payload)
     except msgspec.DecodeError as exc:
