@@ -67,11 +67,12 @@ def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:
 def tune_process() -> None:
     """Process settings of every app process.
 
-    Zenoh's callback thread and the app's thread share the GIL; a thread
-    asking for it waits up to the switch interval (5 ms by default), which
-    would add that much to a hop now and then.  0.5 ms bounds it.
+    A thread asking for the GIL (zenoh's callback threads, the waker's
+    timer) waits up to the switch interval (5 ms by default) before the
+    holder is made to drop it, which would add that much to a hop now and
+    then.  0.1 ms bounds it.
     """
-    sys.setswitchinterval(5e-4)
+    sys.setswitchinterval(1e-4)
 
 
 def _hard_exit_later(code: int, grace: float = 2.0) -> None:
@@ -160,9 +161,7 @@ def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     else:
         session = bus.open_session(connect=endpoints)
     runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
-    # Let zenoh's callback threads take the GIL within 0.5 ms of asking (the
-    # default 5 ms would add that much latency to every hop).
-    sys.setswitchinterval(1e-4)
+    tune_process()
 
     def on_signal(signum, frame):
         # No locks in a signal handler: it may interrupt the main thread while

@@ -4,10 +4,14 @@
    process separate; real-time factor = simulated time / wall time from the
    first NAV_TRUTH to MISSION_COMPLETE (goal >= 10x);
 2. in-process: the same mission on the in-memory bus (goal >= 50x);
-3. realtime: ``missions/pulley_realtime.yaml``; pose-to-thrust latency, from
-   the arrival of each MOCAP_POSE to the arrival of the THRUSTER_CMD computed
-   from it, both seen by this script's own session on the same router
-   (goal p99 <= 5 ms), and the control loop's rate from its status;
+3. realtime: ``missions/pulley_realtime.yaml``; pose-to-thrust latency
+   through the pipeline, from the publication of each MOCAP_POSE to the
+   publication of the THRUSTER_CMD computed from it (the envelopes' times,
+   stamped by the publishers on the one system clock), while the controller
+   runs (DP phase to power-off; goal p99 <= 5 ms);
+   also the same interval as seen arriving at this script's own session,
+   which adds the observer's delivery jitter at both ends; and the control
+   loop's rate from its status;
 4. the peak RSS (VmHWM) of every process of the over-the-bus runs.
 
 Prints the figures and writes ``bench/results/pipeline.json``.
@@ -31,6 +35,7 @@ sys.path.insert(0, str(ROOT))
 import numpy as np  # noqa: E402
 
 from apps import bus  # noqa: E402
+from apps.runner import tune_process  # noqa: E402
 from apps.registry import app_class  # noqa: E402
 from uvms_common import messages  # noqa: E402
 from uvms_common.inprocess import run_in_process  # noqa: E402
@@ -79,7 +84,7 @@ class Watcher:
             self.t.subscribe(key, lambda k, p, s=None, v=v: self._on(v, p))
 
     def _on(self, var, payload):
-        now = time.perf_counter()
+        now = time.time()   # the clock realtime apps stamp envelopes with
         try:
             msg = messages.decode(payload)
         except messages.MessageError:
@@ -102,6 +107,9 @@ def _launch(mission: str, port: int, out: Path, watch: list[str], extra=()) -> t
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
     w = Watcher(port, load_mission(mission, app_lookup=app_class).settings["community"], watch)
     rss: dict[str, int] = {}
+    # The /proc scan below holds the GIL; let the watcher's callbacks in
+    # within 0.1 ms, as in the apps (apps.runner.tune_process).
+    tune_process()
     try:
         w.connect(time.monotonic() + 60)
         while proc.poll() is None:
@@ -139,25 +147,43 @@ def in_process() -> dict:
             "goal": 50.0}
 
 
-def realtime(tmp: Path) -> dict:
-    mission = str(ROOT / "missions" / "pulley_realtime.yaml")
-    w, rss = _launch(mission, bus.free_port(), tmp / "realtime",
-                     ["MOCAP_POSE", "THRUSTER_CMD", "KINEMATIC_CONTROLLER_STATUS"])
-    poses = [t for t, _ in w.samples["MOCAP_POSE"]]
-    cmds = [t for t, _ in w.samples["THRUSTER_CMD"]]
+def _pose_to_thrust(poses: list[float], cmds: list[float]) -> list[float]:
+    """For each pose time, the delay (ms) to the first command after it and
+    before the next pose (the command computed from that pose)."""
     lat = []
     j = 0
     for i, tp in enumerate(poses):
         nxt = poses[i + 1] if i + 1 < len(poses) else float("inf")
         while j < len(cmds) and cmds[j] <= tp:
             j += 1
-        if j < len(cmds) and cmds[j] < nxt:  # the command computed from this pose
+        if j < len(cmds) and cmds[j] < nxt:
             lat.append((cmds[j] - tp) * 1e3)
+    return lat
+
+
+def realtime(tmp: Path) -> dict:
+    mission = str(ROOT / "missions" / "pulley_realtime.yaml")
+    w, rss = _launch(mission, bus.free_port(), tmp / "realtime",
+                     ["MOCAP_POSE", "THRUSTER_CMD", "KINEMATIC_CONTROLLER_STATUS",
+                      "MISSION_PHASE"])
     rates = [m.value.tick_hz for _, m in w.samples["KINEMATIC_CONTROLLER_STATUS"]
              if m.value.extra.get("enabled")]
-    a = np.asarray(lat)
-    return {"latency_ms": {"n": int(a.size), "p50": float(np.percentile(a, 50)),
-                           "p99": float(np.percentile(a, 99)), "max": float(a.max())},
+
+    def summary(lat):
+        a = np.asarray(lat)
+        return {"n": int(a.size), "p50": float(np.percentile(a, 50)),
+                "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+    # Thrust is computed from the pose only while the controller runs: from
+    # the DP phase to power-off (before it, the allocator's zero commands on
+    # a stale reference follow no pose).
+    phases = {m.value: m.time for _, m in w.samples["MISSION_PHASE"]}
+    start, end = phases["dp"], phases["power_off"]
+    poses = [(t, m) for t, m in w.samples["MOCAP_POSE"] if start <= m.time < end]
+    published = _pose_to_thrust([m.time for _, m in poses],
+                                [m.time for _, m in w.samples["THRUSTER_CMD"]])
+    arrived = _pose_to_thrust([t for t, _ in poses],
+                              [t for t, _ in w.samples["THRUSTER_CMD"]])
+    return {"latency_ms": summary(published), "observed_latency_ms": summary(arrived),
             "goal_p99_ms": 5.0,
             "control_rate_hz": {"median": float(np.median(rates)), "min": float(min(rates)),
                                 "max": float(max(rates)), "reports": len(rates)},
@@ -185,9 +211,12 @@ def main() -> int:
           f"{'met' if ip['real_time_factor'] >= 50 else 'NOT met'})")
     if "realtime" in report:
         rt = report["realtime"]
-        lat, rate = rt["latency_ms"], rt["control_rate_hz"]
+        lat, obs, rate = rt["latency_ms"], rt["observed_latency_ms"], rt["control_rate_hz"]
         print(f"  realtime pose->thrust : p50 {lat['p50']:.2f} ms  p99 {lat['p99']:.2f} ms "
-              f"(n {lat['n']}; goal p99 <= 5 ms: {'met' if lat['p99'] <= 5 else 'NOT met'})")
+              f"(n {lat['n']}, publication to publication; goal p99 <= 5 ms: "
+              f"{'met' if lat['p99'] <= 5 else 'NOT met'})")
+        print(f"    as seen by an observer: p50 {obs['p50']:.2f} ms  p99 {obs['p99']:.2f} ms "
+              "(arrival to arrival at this script's session)")
         print(f"  realtime control rate : median {rate['median']:.2f} Hz, "
               f"min {rate['min']:.2f}, max {rate['max']:.2f} (goal 50 Hz +- 2 %)")
     print("  peak RSS per process (MB), lockstep run"

@@ -69,7 +69,8 @@ def test_set_from_another_thread_wakes_the_waiter(waker):
     result = []
     t = threading.Thread(target=lambda: result.append(waker.wait(30.0)))
     t.start()
-    time.sleep(0.05)    # let it block (a wake that comes first is not lost either)
+    # Armed means it is about to block, or blocks, in the channel.
+    wait_for(lambda: waker._gen == 1, what="the waiter to arm")   # noqa: SLF001
     waker.set()
     wait_for(lambda: result, timeout=5.0, what="the waiter to wake")
     assert result == [True]
