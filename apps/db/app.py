@@ -16,7 +16,6 @@ routing; this app adds what MOOSDB adds on top:
 
 from __future__ import annotations
 
-import collections
 import threading
 import time
 
@@ -27,8 +26,6 @@ from uvms_common.app import App, Pub
 from uvms_common.errors import MessageError
 from uvms_common.params import Param
 from uvms_common.store import VariableStore
-
-from ..bus import direct
 
 
 class Db(App):
@@ -52,10 +49,13 @@ class Db(App):
 
     def on_startup(self, config):
         self.store = VariableStore(max_bytes=config["max_payload"])
-        # Zenoh routes every message through this process; its callback only
-        # queues, so the router is never held up by Python work.  The app
-        # thread (and any query) stores the queue.
-        self._pending: collections.deque = collections.deque()
+        # Zenoh routes every message through this process.  The db's own copy
+        # goes into a ring channel straight from the routing thread, which so
+        # never waits for the GIL (a Python callback there would hold up the
+        # forwarding of every message to the other apps while this process
+        # runs Python).  The app thread (and any query) stores what came.
+        # The ring keeps the newest DB_QUEUE samples: older ones are dropped
+        # only if that many arrive between two drains (20 ms).
         self._drain_lock = threading.Lock()
         self._next_publish = self.now()
         self.started = time.monotonic()
@@ -63,22 +63,21 @@ class Db(App):
         self._lock = threading.Lock()
         session: zenoh.Session = self._rt.transport.session
         prefix = f"{keys.PREFIX}/{self.community}"
-        self._sub = session.declare_subscriber(f"{prefix}/**", direct(self._on_sample))
+        self._sub = session.declare_subscriber(f"{prefix}/**",
+                                               zenoh.handlers.RingChannel(self.DB_QUEUE))
         self._queryable = session.declare_queryable(f"{prefix}/**", self._on_query,
                                                     complete=True)
         self._rt.transport.watch_tokens(keys.live_key(self.community, "*"), self._on_token)
         self.stored = 0
 
-    def _on_sample(self, sample) -> None:
-        # Runs on a zenoh routing thread: queue and return.
-        self._pending.append(sample)
+    #: samples the db's channel holds between two drains
+    DB_QUEUE = 1 << 16
 
     def _drain(self) -> None:
         """Store what arrived, in order, checking each payload."""
         with self._drain_lock:
-            pending = self._pending
-            while pending:
-                sample = pending.popleft()
+            receive = self._sub.try_recv
+            while (sample := receive()) is not None:
                 key = str(sample.key_expr)
                 sender = None
                 try:
