@@ -360,6 +360,8 @@ class AppRuntime:
         self._sub_types: dict[str, str | None] = {}
         self._pattern_types: list[tuple[Callable[[str], bool], str | None]] = []
         self._pubs: dict[str, Callable[[bytes], None]] = {}
+        # An in-process transport may pass checked Message objects, not JSON.
+        self._carries_messages = bool(getattr(transport, "carries_messages", False))
         self._pub_keys: dict[str, str] = {}
         self._types: dict[str, str] = {}        # bus key -> type fixed by first write
         self._last: dict[str, tuple[str, int]] = {}
@@ -474,8 +476,13 @@ class AppRuntime:
             raise TypeConflictError(f"cannot publish type {tname}: the variable is {known}",
                                     variable=var, source=self.instance)
         self._seq[key] += 1
-        payload = messages.encode(tname, value, time=self.clock.now(),
-                                  source=self.instance, seq=self._seq[key])
+        seq = self._seq[key]
+        if self._carries_messages:
+            # Checked by coerce as a receiver would check it: skip the JSON.
+            payload = messages.Message(tname, value, self.clock.now(), self.instance, seq)
+        else:
+            payload = messages.encode(tname, value, time=self.clock.now(),
+                                      source=self.instance, seq=seq)
         pub = self._pubs.get(key)
         if pub is None:
             pub = self._pubs[key] = self.transport.publisher(key)
@@ -515,6 +522,7 @@ class AppRuntime:
     def start(self) -> App:
         """Create the app, announce it, register its mail and run on_startup."""
         self.app = self.app_cls(self)
+        self._carries_messages = bool(getattr(self.transport, "carries_messages", False))
         fast = self._fast_key()
         make_waker = getattr(self.transport, "waker", None)
         if fast is not None and make_waker is not None:

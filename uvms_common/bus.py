@@ -211,8 +211,25 @@ class InMemoryHub:
             w.cb(key, alive)
 
 
+def _as_bytes(payload) -> bytes:
+    """JSON bytes of a payload that may be a carried Message."""
+    if isinstance(payload, (bytes, bytearray, memoryview)):
+        return payload
+    from .messages import encode   # messages does not import this module
+    return encode(payload.type, payload.value, time=payload.time, source=payload.source,
+                  seq=payload.seq)
+
+
 class InMemoryTransport:
-    """One app's view of an :class:`InMemoryHub`."""
+    """One app's view of an :class:`InMemoryHub`.
+
+    Publishers may put a :class:`uvms_common.messages.Message` in place of
+    the JSON bytes (``carries_messages``): between apps of one process it is
+    the same data without encoding and decoding it.  Raw bytes (a test's bad
+    payload) are still delivered and checked as over Zenoh.
+    """
+
+    carries_messages = True
 
     def __init__(self, hub: InMemoryHub):
         self.hub = hub
@@ -232,7 +249,8 @@ class InMemoryTransport:
     def get(self, keyexpr, timeout=1.0):
         matches = keyexpr_matcher(keyexpr)
         with self.hub._lock:
-            return [(k, v) for k, v in self.hub._latest.items() if matches(k)]
+            latest = [(k, v) for k, v in self.hub._latest.items() if matches(k)]
+        return [(k, _as_bytes(v)) for k, v in latest]
 
     def token(self, keyexpr):
         self.hub._set_token(keyexpr, True)

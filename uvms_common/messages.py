@@ -82,8 +82,9 @@ def _check_each_finite(obj: msgspec.Struct) -> None:
                     raise ValueError(f"field {field}[{i}] is {x}")
 
 
-class _Msg(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
-    """Base of the structured messages: finite floats only."""
+class _Msg(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, frozen=True):
+    """Base of the structured messages: finite floats only; frozen, since one
+    message may be shared by every receiver in one process."""
 
     def __post_init__(self):
         _check_finite(self)
@@ -292,7 +293,9 @@ def coerce(type_name: str, value: Any) -> Any:
                 raise MessageError(f"expected a string for type string, got {type(value).__name__}")
             return value
         if isinstance(value, t.py):
-            return value
+            # Built in Python, so its constraints (vector lengths) are not
+            # checked yet: check them on a copy, as a receiver would.
+            value = msgspec.structs.asdict(value)
         return msgspec.convert(value, t.py)
     except (msgspec.ValidationError, ValueError, TypeError) as exc:
         raise MessageError(f"does not fit type {type_name}: {exc}") from None
@@ -307,8 +310,11 @@ def encode(type_name: str, value: Any, *, time: float, source: str, seq: int) ->
                                         source=source, seq=seq))
 
 
-def decode(payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> Message:
+def decode(payload: "bytes | Message", *, max_bytes: int = MAX_PAYLOAD_BYTES) -> Message:
     """Decode and validate one envelope.
+
+    A :class:`Message` (what an in-process transport carries in place of
+    the JSON, checked by :func:`coerce` when it was sent) is returned as is.
 
     Raises
     ------
@@ -316,6 +322,8 @@ def decode(payload: bytes, *, max_bytes: int = MAX_PAYLOAD_BYTES) -> Message:
         Oversize, broken JSON, unknown type, or a value that fails its schema
         (missing or unknown field, wrong vector length, NaN or inf).
     """
+    if type(payload) is Message:   # noqa: E721 - carried in-process, checked when sent
+        return payload
     if len(payload) > max_bytes:
         raise MessageError(f"payload of {len(payload)} bytes exceeds {max_bytes}")
     try:
