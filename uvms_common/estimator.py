@@ -29,6 +29,7 @@ estimated and taken as zero).  Tuning: ``docs/sim.md``.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -120,10 +121,25 @@ class PoseEstimate:
 
 
 def _transition(dt: float, params: EstimatorParams) -> tuple[np.ndarray, np.ndarray]:
-    """``F`` and ``Q`` of the constant-velocity model over ``dt`` seconds."""
+    """``F`` and ``Q`` of the constant-velocity model over ``dt`` seconds
+    (read-only arrays: steps of one rate repeat the same few ``dt``)."""
+    return _transition_cached(float(dt), params.accel_psd, params.yaw_accel_psd)
+
+
+@functools.lru_cache(maxsize=64)
+def _transition_cached(dt: float, accel_psd: float,
+                       yaw_accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
+    f, q = _build_transition(dt, accel_psd, yaw_accel_psd)
+    f.setflags(write=False)
+    q.setflags(write=False)
+    return f, q
+
+
+def _build_transition(dt: float, accel_psd: float,
+                      yaw_accel_psd: float) -> tuple[np.ndarray, np.ndarray]:
     f = np.eye(_DIM_X)
     f[:4, 4:] = dt * np.eye(4)
-    psd = np.array([params.accel_psd] * 3 + [params.yaw_accel_psd])
+    psd = np.array([accel_psd] * 3 + [yaw_accel_psd])
     q = np.zeros((_DIM_X, _DIM_X))
     idx = np.arange(4)
     q[idx, idx] = psd * dt ** 3 / 3.0

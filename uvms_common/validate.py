@@ -6,6 +6,8 @@ was wrong.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .errors import NonFiniteError, ShapeError
@@ -42,11 +44,13 @@ def as_array(name: str, value, shape: tuple[int | None, ...] | None = None,
     except (TypeError, ValueError) as exc:
         raise ShapeError(f"{name}: cannot convert to a numeric array ({exc})") from None
     if shape is not None:
-        ok = arr.ndim == len(shape) and all(
+        ok = arr.shape == shape if None not in shape else arr.ndim == len(shape) and all(
             want is None or want == got for want, got in zip(shape, arr.shape))
         if not ok:
             want = "x".join("n" if s is None else str(s) for s in shape) or "scalar"
             raise ShapeError(f"{name}: expected shape {want}, got {arr.shape}")
-    if finite and not np.all(np.isfinite(arr)):
+    # The sum is finite only if every element is (or it overflowed: then
+    # look at each one).
+    if finite and not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
         raise NonFiniteError(f"{name}: holds NaN or inf")
     return arr
