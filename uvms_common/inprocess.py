@@ -85,7 +85,9 @@ def run_in_process(mission: Mission, *, app_lookup: Callable[..., type],
         if record and not exclude(var):
             out.typed_records.append((var, msg.time, messages.to_builtins(msg.value),
                                       msg.type, msg.source, msg.seq))
-    hub.transport().subscribe(f"{keys.PREFIX}/{community}/**", tap)
+    # Without records, only the end of the mission is needed.
+    hub.transport().subscribe(f"{keys.PREFIX}/{community}/**" if record
+                              else keys.var_key(community, "MISSION_COMPLETE"), tap)
 
     runtimes = []
     for spec in mission.processes:
