@@ -27,8 +27,14 @@ run: venv
 test: venv-dev
 	$(BIN)/python -m pytest
 
+# The single-process benchmarks first: the multi-process ones leave a dozen
+# processes shutting down behind them.
+BENCHES = bench/control_step.py bench/plant_step.py bench/bus_latency.py bench/pipeline.py
+
 bench: venv-dev
-	@set -e; for b in bench/*.py; do echo "== $$b"; $(BIN)/python $$b; done
+	@set -e; for b in $(BENCHES); do echo "== $$b"; $(BIN)/python $$b; done
+	@set -e; for b in $(filter-out $(BENCHES),$(wildcard bench/*.py)); do \
+		echo "== $$b"; $(BIN)/python $$b; done
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
