@@ -236,3 +236,25 @@ def test_run_loop_ticks_and_stops_on_mission_signal():
                     config={"app_tick": 200.0, "db_timeout": 0.0})
     assert rt.run() == 0
     assert rt.app.iterations == 5
+
+
+def test_the_in_memory_bus_carries_checked_messages_to_every_receiver():
+    hub = InMemoryHub()
+    seen = []
+    hub.transport().subscribe(var_key(C, "OUT"), lambda key, payload, sender=None: seen.append(payload))
+    rt = runtime(hub)
+    put(hub, "IN", "double", 3.0)
+    rt.poll()
+    assert isinstance(seen[0], messages.Message)          # no JSON between apps of one process
+    assert (seen[0].value, seen[0].source, seen[0].seq) == (6.0, "recorder", 1)
+    # get() still hands out JSON bytes, as over Zenoh
+    out = messages.decode(hub.transport().get(var_key(C, "OUT"))[0][1])
+    assert (out.value, out.source, out.seq) == (6.0, "recorder", 1)
+
+
+def test_raw_bytes_on_the_in_memory_bus_are_still_checked():
+    hub = InMemoryHub()
+    rt = runtime(hub)
+    hub.transport().publisher(var_key(C, "IN"))(b'{"type": "double", "value": "x"}')
+    assert rt.poll() == []
+    assert rt.rejections.count == 1

@@ -98,3 +98,35 @@ def test_type_of_rejects(value):
 def test_every_type_has_a_json_schema(type_name):
     schema = messages.json_schema(type_name)
     assert isinstance(schema, dict) and json.dumps(schema)
+
+
+@pytest.mark.parametrize("type_name, build, fragment", [
+    ("nav_state", lambda: messages.NavState(eta=[0.0] * 5, nu=[0.0] * 6), "length"),
+    ("wrench", lambda: messages.Wrench(force=[1.0, 2.0], torque=[0.0] * 3), "length"),
+    ("joint_state", lambda: messages.JointState(position=[0.0] * 17), "length"),
+])
+def test_coerce_checks_a_struct_built_in_python_as_a_receiver_would(type_name, build, fragment):
+    # Constructors do not check vector lengths; publishing must.
+    with pytest.raises(MessageError, match=fragment):
+        messages.coerce(type_name, build())
+
+
+def test_coerce_copies_a_struct_and_messages_are_frozen():
+    pose = messages.Pose(x=1.0, y=2.0, z=3.0)
+    out = messages.coerce("pose", pose)
+    assert out == pose and out is not pose
+    with pytest.raises(AttributeError):
+        out.x = 5.0
+
+
+@pytest.mark.parametrize("payload", [b'{"type": "double", "value": 1e999}',
+                                     b'{"type": "vector", "value": {"data": [-1e400]}}',
+                                     b'{"type": "double", "value": 1, "time": 1e999}'])
+def test_decode_rejects_numbers_beyond_float_range(payload):
+    with pytest.raises(MessageError, match="out of range"):
+        messages.decode(payload)
+
+
+def test_decode_returns_a_carried_message_as_is():
+    msg = messages.Message("double", 1.0, 2.0, "src", 4)
+    assert messages.decode(msg) is msg
