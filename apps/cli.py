@@ -120,6 +120,11 @@ def cmd_validate(args) -> int:
     print(f"{args.file}: ok: mission {mission.name}, community {s['community']}, "
           f"port {s['port']}, clock {s['clock']}, {len(mission.processes)} processes: "
           + ", ".join(p.name for p in mission.processes))
+    if s["clock"] == "lockstep":
+        print("lockstep: each step runs a process after the ones it shares variables with")
+        for name, w in mission.chain_waits().items():
+            waits = [*w.after, *(f"{b} (previous step)" for b in w.after_previous)]
+            print(f"  {name:<22} after {', '.join(waits) or 'nothing (starts the step)'}")
     return 0
 
 

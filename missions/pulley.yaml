@@ -4,7 +4,8 @@
 #   uvms launch missions/pulley.yaml
 #   uvms launch missions/pulley.yaml --set kinematic_controller.scheme=DKC
 #   uvms trials missions/pulley.yaml --schemes DKC,FKC,FMKC --runs 10 --in-process
-# The processes run as a chain in this order, one step of 20 ms at a time.
+# A step of 20 ms at a time, with the results of running the processes one
+# after the other in this order (those that share no variable run side by side).
 mission: pulley
 global:
   community: pulley

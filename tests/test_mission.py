@@ -117,3 +117,12 @@ def test_shipped_missions_validate(procs):
     for path in sorted((ROOT / "missions").glob("*.yaml")):
         r = procs.run("validate", str(path))
         assert r.returncode == 0, f"{path}: {r.stderr}"
+
+
+def test_validate_shows_the_lockstep_waits(procs):
+    from tests.conftest import ROOT
+    r = procs.run("validate", str(ROOT / "missions" / "pulley.yaml"))
+    assert r.returncode == 0, r.stderr
+    lines = {line.split()[0]: line for line in r.stdout.splitlines()[2:]}
+    assert "after kinematic_controller" in lines["servo_router"]
+    assert "thruster_allocator (previous step)" in lines["plant"]

@@ -31,6 +31,7 @@ from __future__ import annotations
 import collections
 import dataclasses
 import functools
+import math
 import sys
 import threading
 import time
@@ -106,21 +107,28 @@ class Waker:
 class Lockstep:
     """A process's place in the lockstep chain.
 
-    Step k (time ``t0 + k dt``) runs in each clocked process once the
-    previous process of the chain has published its step marker t_k
-    (``uvms/<community>/@lockstep/<prev>``);
-    the master (first of the chain) starts step k+1 when the last process
-    has finished step k.  Every process therefore sees, at each step,
-    exactly the mail published before it in the chain: runs are
-    deterministic.
+    Step k (time ``t0 + k dt``) runs in a clocked process once every process
+    in ``after`` has published its step marker t_k and every one in
+    ``after_previous`` its marker t_(k-1) (``uvms/<community>/@lockstep/<name>``).
+    These are the processes it conflicts with (see
+    :mod:`uvms_common.lockstep`): each process therefore sees, at each step,
+    exactly the mail it would see if the chain ran one process after the
+    other in mission order, and runs are deterministic, while processes that
+    do not conflict run side by side.  The master (the first of the chain)
+    waits for every member to be up before step 0.
     """
     dt: float
-    prev: str
+    after: tuple[str, ...] = ()
+    after_previous: tuple[str, ...] = ()
     master: bool = False
     members: tuple[str, ...] = ()
     t0: float = 0.0
     startup_timeout: float = 60.0
     stall_warning: float = 10.0
+
+    @property
+    def waits_for(self) -> tuple[str, ...]:
+        return tuple(dict.fromkeys(self.after + self.after_previous))
 
 
 class Mail(NamedTuple):
@@ -185,6 +193,14 @@ class App:
             "publishes": [dataclasses.asdict(p) for p in cls.PUBLISHES]
             + [{"var": status, "type": "status", "help": "1 Hz status report"}],
         }
+
+    @classmethod
+    def bus_variables(cls, config: Mapping[str, Any]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+        """The variables (declared names, patterns allowed) this app reads and
+        writes with ``config``: its declarations by default.  An app that
+        registers or publishes more, depending on its config, adds them here;
+        lockstep decides from these which processes may run side by side."""
+        return tuple(s.var for s in cls.SUBSCRIBES), tuple(p.var for p in cls.PUBLISHES)
 
     # ---- hooks -------------------------------------------------------------
     def on_startup(self, config: dict[str, Any]) -> None:
@@ -360,6 +376,13 @@ class AppRuntime:
         self._sub_types: dict[str, str | None] = {}
         self._pattern_types: list[tuple[Callable[[str], bool], str | None]] = []
         self._pubs: dict[str, Callable[[bytes], None]] = {}
+        # Under lockstep: what the app declares it reads and writes.
+        self._declared_subs: tuple[str, ...] | None = None
+        self._declared_pubs: set[str] = set()
+        self._undeclared: set[str] = set()
+        if lockstep is not None:
+            subs, pubs = app_cls.bus_variables(self.config)
+            self._declared_subs, self._declared_pubs = tuple(subs), set(pubs) | {self.status_var}
         # An in-process transport may pass checked Message objects, not JSON.
         self._carries_messages = bool(getattr(transport, "carries_messages", False))
         self._pub_keys: dict[str, str] = {}
@@ -380,8 +403,27 @@ class AppRuntime:
     def _bus_name(self, var: str) -> str:
         return self.remap.get(var, var)
 
+    def _check_declared(self, var: str, publish: bool) -> None:
+        """Under lockstep, warn (once per variable) about a variable the app
+        reads or writes without declaring it: the chain's waits are decided
+        from the declarations (see :mod:`uvms_common.lockstep`)."""
+        if self._declared_subs is None or var in self._undeclared:
+            return
+        if publish:
+            ok = var in self._declared_pubs
+        else:
+            from .lockstep import declares
+            ok = var in self._declared_subs or declares(self._declared_subs, var)
+        if not ok:
+            self._undeclared.add(var)
+            self.config_warnings.append(
+                f"lockstep: {'publishes' if publish else 'reads'} {var}, which "
+                f"{self.app_cls.NAME}.bus_variables does not declare: the run may not be "
+                "deterministic")
+
     def register(self, sub: Sub) -> None:
         """Subscribe to ``sub`` and queue the db's current values for it."""
+        self._check_declared(sub.var, publish=False)
         target = self._bus_name(sub.var)
         if keys.is_pattern(target):
             keyexpr = keys.pattern_key(self.community, target)
@@ -469,6 +511,8 @@ class AppRuntime:
         key = self._pub_keys.get(var)
         if key is None:
             key = self._pub_keys[var] = keys.var_key(self.community, self._bus_name(var))
+        if self._declared_subs is not None and var not in self._declared_pubs:
+            self._check_declared(var, publish=True)
         tname = type or messages.type_of(value)
         value = messages.coerce(tname, value)
         known = self._types.setdefault(key, tname)
@@ -554,7 +598,8 @@ class AppRuntime:
         A transport with a ``waker`` delivers it to the waiting thread
         directly (see apps.bus.ChannelWaker)."""
         if self.lockstep is not None:
-            return keys.lockstep_key(self.community, self.lockstep.prev)
+            waits = self.lockstep.waits_for
+            return keys.lockstep_key(self.community, waits[0]) if waits else None
         if not self._mail_mode:
             return None
         for sub in self.app_cls.SUBSCRIBES:
@@ -673,26 +718,26 @@ class AppRuntime:
     # ---- lockstep ------------------------------------------------------------
     def _start_lockstep(self) -> None:
         ls = self.lockstep
-        prev_key = keys.lockstep_key(self.community, ls.prev)
-        self._marker: float | None = None
+        self._markers: dict[str, float] = {}
         self._marker_pub = self.transport.publisher(keys.lockstep_key(self.community,
                                                                        self.instance))
-
         waker = self._wake
+        for name in ls.waits_for:
+            key = keys.lockstep_key(self.community, name)
 
-        def on_marker(key, payload, sender=None, wake=True):
-            try:
-                value = messages.decode(payload).value
-            except MessageError:
-                return
-            if isinstance(value, float):
-                self._marker = value
-                if wake:
-                    waker.set()
-        if prev_key == getattr(waker, "keyexpr", None):
-            waker.route(functools.partial(on_marker, wake=False))
-        else:
-            self._subs.append(self.transport.subscribe(prev_key, on_marker))
+            def on_marker(key, payload, sender=None, wake=True, name=name):
+                try:
+                    value = messages.decode(payload).value
+                except MessageError:
+                    return
+                if isinstance(value, float):
+                    self._markers[name] = value
+                    if wake:
+                        waker.set()
+            if key == getattr(waker, "keyexpr", None):
+                waker.route(functools.partial(on_marker, wake=False))
+            else:
+                self._subs.append(self.transport.subscribe(key, on_marker))
         if ls.master:
             self._members_up: set[str] = set()
 
@@ -703,26 +748,34 @@ class AppRuntime:
                 keys.live_key(self.community, "*"), on_token))
         self.clock.set(ls.t0)
 
-    def _wait_marker(self, above: float | None) -> float | None:
-        """Wait for the previous process's marker beyond ``above``; None if stopping."""
+    def _waiting_for(self, t: float, first: bool) -> list[str]:
+        """The processes whose markers step ``t`` still waits for."""
+        ls, markers, eps = self.lockstep, self._markers, 1e-9 * max(1.0, abs(t))
+        out = [a for a in ls.after if markers.get(a, -math.inf) < t - eps]
+        if not first:
+            out += [b for b in ls.after_previous if markers.get(b, -math.inf) < t - ls.dt - eps]
+        return out
+
+    def _wait_ready(self, t: float, first: bool) -> bool:
+        """Wait until step ``t`` may run; False if stopping."""
         warned = False
         started = time.monotonic()
         while True:
-            m = self._marker
-            if m is not None and (above is None or m > above + 1e-12):
-                return m
             if self._check_stops():
-                return None
+                return False
+            waiting = self._waiting_for(t, first)
+            if not waiting:
+                return True
             if self._wake.wait(0.2):
                 self._wake.clear()
             if not warned and time.monotonic() - started > self.lockstep.stall_warning:
                 warned = True
-                self.log(f"{self.instance}: lockstep: still waiting for {self.lockstep.prev} "
-                         f"after {self.lockstep.stall_warning:g} s")
+                self.log(f"{self.instance}: lockstep: step {t:g} still waiting for "
+                         f"{', '.join(waiting)} after {self.lockstep.stall_warning:g} s")
 
     def _run_lockstep(self) -> None:
-        """Lockstep: step k runs when the previous process in the chain has
-        finished it; the master advances time when the last one has."""
+        """Lockstep: run step k when the processes this one waits for have
+        published their markers for it (see :class:`Lockstep`)."""
         ls = self.lockstep
         if ls.master:
             deadline = time.monotonic() + ls.startup_timeout
@@ -734,24 +787,14 @@ class AppRuntime:
                     self.stop(1, f"lockstep: {', '.join(missing)} never came up")
                     return
                 time.sleep(0.01)
-            k, last = 0, None
-            while not self._check_stops():
-                t = ls.t0 + k * ls.dt
-                self.step(t)
-                self._publish_marker(t)
-                if self._wait_marker(last) is None:
-                    return
-                last = t
-                k += 1
-        else:
-            last = None
-            while True:
-                t = self._wait_marker(last)
-                if t is None:
-                    return
-                self.step(t)
-                self._publish_marker(t)
-                last = t
+        k = 0
+        while True:
+            t = ls.t0 + k * ls.dt
+            if not self._wait_ready(t, first=k == 0):
+                return
+            self.step(t)
+            self._publish_marker(t)
+            k += 1
 
     def _publish_marker(self, t: float) -> None:
         self._marker_pub(messages.encode("double", t, time=t, source=self.instance, seq=0))

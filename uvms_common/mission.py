@@ -82,6 +82,8 @@ class ProcessSpec:
     restart_delay: float
     required: bool
     clocked: bool = True
+    #: the App class (for the variables it reads and writes)
+    app_cls: type | None = field(default=None, repr=False, compare=False)
 
 
 @dataclass
@@ -97,6 +99,19 @@ class Mission:
         """The lockstep chain: the clocked processes, in process order."""
         return [p.name for p in self.processes if p.clocked]
 
+    def chain_waits(self) -> dict:
+        """Per clocked process, the others it waits for in lockstep
+        (:func:`uvms_common.lockstep.chain_waits`)."""
+        from .lockstep import ProcessVariables, chain_waits
+        procs = []
+        for p in self.processes:
+            if not p.clocked:
+                continue
+            subs, pubs = p.app_cls.bus_variables(p.config)
+            procs.append(ProcessVariables(p.name, tuple(p.remap.get(v, v) for v in subs),
+                                          tuple(p.remap.get(v, v) for v in pubs)))
+        return chain_waits(procs)
+
     def lockstep(self, name: str):
         """The :class:`~uvms_common.app.Lockstep` of process ``name``, or None
         when the mission is not in lockstep or the process is not clocked."""
@@ -104,8 +119,9 @@ class Mission:
         chain = self.chain()
         if self.settings["clock"] != "lockstep" or name not in chain:
             return None
-        i = chain.index(name)
-        return Lockstep(dt=self.settings["lockstep_dt"], prev=chain[i - 1], master=i == 0,
+        waits = self.chain_waits()[name]
+        return Lockstep(dt=self.settings["lockstep_dt"], after=waits.after,
+                        after_previous=waits.after_previous, master=chain[0] == name,
                         members=tuple(chain), startup_timeout=self.settings["startup_timeout"])
 
     def process(self, name: str) -> ProcessSpec:
@@ -262,7 +278,7 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
             index=i, app=spec["app"], name=pname, config=config, raw_config=dict(raw_config),
             remap=dict(remap), respawn=spec["respawn"], max_restarts=spec["max_restarts"],
             restart_delay=spec["restart_delay"], required=spec["required"],
-            clocked=spec["clocked"]))
+            clocked=spec["clocked"], app_cls=app_cls))
     if settings["logger"] and not any(p.app == "logger" for p in mission.processes):
         # Started by default, first, so it records every other process.
         logger = app_lookup("logger", file=file, key="global.logger")

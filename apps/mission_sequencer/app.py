@@ -58,6 +58,13 @@ class MissionSequencer(App):
         Pub("SEQ_STATUS", "string", "the step the script is at"),
     )
 
+    @classmethod
+    def bus_variables(cls, config):
+        subs, pubs = super().bus_variables(config)
+        steps = parse_script(config["script"])
+        return (subs + tuple(sorted({s.var for s in steps if s.kind == "await"})),
+                pubs + tuple(sorted({s.var for s in steps if s.kind == "poke"})))
+
     def on_startup(self, config):
         self.seq = Sequencer(parse_script(config["script"]),
                              np.random.default_rng([self.seed, 0x5E9]))
