@@ -593,8 +593,9 @@ class AppRuntime:
         return self.app
 
     def _fast_key(self) -> str | None:
-        """The key whose mail ends most waits: in lockstep the previous
-        process's step marker, in mail mode the first exact wake variable.
+        """The key whose mail ends most waits: in lockstep the step marker of
+        the first process this one waits for, in mail mode the first exact
+        wake variable.
         A transport with a ``waker`` delivers it to the waiting thread
         directly (see apps.bus.ChannelWaker)."""
         if self.lockstep is not None:
