@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import math
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -155,6 +155,21 @@ def _ee_rows(axes, t, ee, ua, *, label: str, color=None, ua_color="0.45", with_u
 
 
 # -------------------------------------------------------------------- one run
+def _fetch_or_skip(data: RunData, out: FigureList, figure: str, variables: Sequence[str],
+                   fetch: Callable[[], Any]) -> Any:
+    """``fetch()``, or None after noting in ``out`` why ``figure`` is skipped
+    (a variable not recorded, or recorded in another shape)."""
+    missing = [v for v in variables if not data.has(v)]
+    if missing:
+        out.skip(f"{figure}: skipped, {', '.join(missing)} not recorded")
+        return None
+    try:
+        return fetch()
+    except ArgumentError as exc:
+        out.skip(f"{figure}: skipped, {exc}")
+        return None
+
+
 def plot_run(data: RunData, result: RunResult | None, out_dir) -> FigureList:
     """The single-run figures (Figs 8-11 of one run) as PNG files.
 
@@ -214,51 +229,41 @@ def plot_run(data: RunData, result: RunResult | None, out_dir) -> FigureList:
         _save(fig, out_dir / "run_fig09_vehicle_error.png", out)
 
     # Fig 10: joint rates
-    missing = [v for v in ("QDOT_REF", "JOINT_TRUTH") if not data.has(v)]
-    if missing:
-        out.skip(f"run_fig10_joint_rates: skipped, {', '.join(missing)} not recorded")
-    else:
-        try:
-            tr, ref = data.array("QDOT_REF", "data")
-            ta, act = data.array("JOINT_TRUTH", "velocity")
-        except ArgumentError as exc:
-            out.skip(f"run_fig10_joint_rates: skipped, {exc}")
-        else:
-            fig, axes = _figure(3)
-            for j, ax in enumerate(axes):
-                ax.plot(ta - t_ref, act[:, j], color="tab:blue", lw=1.0, label="actual")
-                ax.plot(tr - t_ref, ref[:, j], color="tab:red", lw=1.0, ls="--",
-                        label="desired")
-                ax.set_ylabel(f"qdot_{j + 1} (rad/s)")
-            _phase_marks(axes, changes, t_ref)
-            axes[0].legend(loc="upper right", fontsize=7)
-            axes[0].set_title(f"Joint rates {tag}", fontsize=9, pad=4)
-            _finish(axes)
-            _save(fig, out_dir / "run_fig10_joint_rates.png", out)
+    fetched = _fetch_or_skip(data, out, "run_fig10_joint_rates", ("QDOT_REF", "JOINT_TRUTH"),
+                             lambda: (data.array("QDOT_REF", "data"),
+                                      data.array("JOINT_TRUTH", "velocity")))
+    if fetched is not None:
+        (tr, ref), (ta, act) = fetched
+        fig, axes = _figure(3)
+        for j, ax in enumerate(axes):
+            ax.plot(ta - t_ref, act[:, j], color="tab:blue", lw=1.0, label="actual")
+            ax.plot(tr - t_ref, ref[:, j], color="tab:red", lw=1.0, ls="--",
+                    label="desired")
+            ax.set_ylabel(f"qdot_{j + 1} (rad/s)")
+        _phase_marks(axes, changes, t_ref)
+        axes[0].legend(loc="upper right", fontsize=7)
+        axes[0].set_title(f"Joint rates {tag}", fontsize=9, pad=4)
+        _finish(axes)
+        _save(fig, out_dir / "run_fig10_joint_rates.png", out)
 
     # Fig 11: vehicle velocities u, v, r
-    missing = [v for v in ("NU_REF", "NAV_TRUTH") if not data.has(v)]
-    if missing:
-        out.skip(f"run_fig11_vehicle_velocity: skipped, {', '.join(missing)} not recorded")
-    else:
-        try:
-            ta, nu = data.array("NAV_TRUTH", "nu")
-            refs = {k: data.array("NU_REF", k) for k in ("u", "v", "r")}
-        except ArgumentError as exc:
-            out.skip(f"run_fig11_vehicle_velocity: skipped, {exc}")
-        else:
-            fig, axes = _figure(3)
-            for ax, (k, col, unit) in zip(axes, (("u", 0, "m/s"), ("v", 1, "m/s"),
-                                                 ("r", 5, "rad/s"))):
-                ax.plot(ta - t_ref, nu[:, col], color="tab:blue", lw=1.0, label="actual")
-                tr, ref = refs[k]
-                ax.plot(tr - t_ref, ref, color="tab:red", lw=1.0, ls="--", label="desired")
-                ax.set_ylabel(f"{k} ({unit})")
-            _phase_marks(axes, changes, t_ref)
-            axes[0].legend(loc="upper right", fontsize=7)
-            axes[0].set_title(f"Vehicle velocities {tag}", fontsize=9, pad=4)
-            _finish(axes)
-            _save(fig, out_dir / "run_fig11_vehicle_velocity.png", out)
+    fetched = _fetch_or_skip(data, out, "run_fig11_vehicle_velocity", ("NU_REF", "NAV_TRUTH"),
+                             lambda: (data.array("NAV_TRUTH", "nu"),
+                                      {k: data.array("NU_REF", k) for k in ("u", "v", "r")}))
+    if fetched is not None:
+        (ta, nu), refs = fetched
+        fig, axes = _figure(3)
+        for ax, (k, col, unit) in zip(axes, (("u", 0, "m/s"), ("v", 1, "m/s"),
+                                             ("r", 5, "rad/s"))):
+            ax.plot(ta - t_ref, nu[:, col], color="tab:blue", lw=1.0, label="actual")
+            tr, ref = refs[k]
+            ax.plot(tr - t_ref, ref, color="tab:red", lw=1.0, ls="--", label="desired")
+            ax.set_ylabel(f"{k} ({unit})")
+        _phase_marks(axes, changes, t_ref)
+        axes[0].legend(loc="upper right", fontsize=7)
+        axes[0].set_title(f"Vehicle velocities {tag}", fontsize=9, pad=4)
+        _finish(axes)
+        _save(fig, out_dir / "run_fig11_vehicle_velocity.png", out)
     return out
 
 
