@@ -92,7 +92,7 @@ class _Handle:
         obj, self._obj = self._obj, None
         if obj is not None:
             try:
-                (obj.close if isinstance(obj, ChannelWaker) else obj.undeclare)()
+                obj.undeclare()
             except Exception:
                 pass
 
@@ -108,8 +108,8 @@ class ChannelWaker:
 
     A :class:`uvms_common.app.Waker` for the Zenoh transport.  The app
     thread blocks in a FIFO channel's ``recv`` without the GIL, and the
-    *fast key*'s samples (the app's first wake variable, or in lockstep the
-    previous process's step marker) go into that channel straight from
+    *fast key*'s samples (the app's first wake variable, or in lockstep a
+    step marker it waits for) go into that channel straight from
     zenoh's network thread, which never takes the GIL for them.  A hop then
     costs one thread wake-up instead of a wake-up followed by a wait for the
     GIL held by the callback that woke it (bench/bus_latency.py: about
@@ -286,25 +286,28 @@ class ZenohTransport:
         return lambda payload: pub.put(payload, attachment=attachment)
 
     def subscribe(self, keyexpr: str, callback):
+        # ``callback`` returns true when it woke another thread.
         # Runs on zenoh's thread while it holds the GIL: keep it short (the
         # sender's name is read only when a payload is rejected, see
         # sender_name).
         def on_sample(sample):
             try:
-                callback(str(sample.key_expr), sample.payload.to_bytes(), sample.attachment)
+                woke = callback(str(sample.key_expr), sample.payload.to_bytes(),
+                                sample.attachment)
             except Exception:  # never let a callback error reach zenoh's thread
-                pass
-            # Hand the GIL over now: the callback may have woken the app
-            # thread, which would otherwise find the GIL still held here and
-            # sleep again until this thread returns into zenoh.
-            time.sleep(0)
+                return
+            if woke:
+                # Hand the GIL over now to the app thread the callback woke,
+                # which would otherwise find the GIL still held here and sleep
+                # again until this thread returns into zenoh.
+                time.sleep(0)
         return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample)))
 
     def waker(self, keyexpr: str) -> ChannelWaker:
         """A :class:`ChannelWaker` whose fast key is ``keyexpr``."""
         w = ChannelWaker(self.session, keyexpr)
         with self._lock:
-            self._handles.append(_Handle(w))
+            self._handles.append(w)     # a handle itself: it has close()
         return w
 
     def get(self, keyexpr: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:

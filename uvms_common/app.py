@@ -383,8 +383,9 @@ class AppRuntime:
         if lockstep is not None:
             subs, pubs = app_cls.bus_variables(self.config)
             self._declared_subs, self._declared_pubs = tuple(subs), set(pubs) | {self.status_var}
-        # An in-process transport may pass checked Message objects, not JSON.
-        self._carries_messages = bool(getattr(transport, "carries_messages", False))
+        # An in-process transport may pass checked Message objects, not JSON
+        # (decided in start, once the transport is the one that will run).
+        self._carries_messages = False
         self._pub_keys: dict[str, str] = {}
         self._types: dict[str, str] = {}        # bus key -> type fixed by first write
         self._last: dict[str, tuple[str, int]] = {}
@@ -440,10 +441,11 @@ class AppRuntime:
         inbox, waker = self._inbox, self._wake
 
         def on_sample(key, payload, sender=None, wake=sub.wake):
-            # On a transport thread: only queue.
+            # On a transport thread: only queue (true: the app thread was woken).
             inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
+            return wake
         if keyexpr == getattr(waker, "keyexpr", None):
             # The waker's fast key: its samples reach us through the wait itself.
             waker.route(functools.partial(on_sample, wake=False))
@@ -730,11 +732,13 @@ class AppRuntime:
                 try:
                     value = messages.decode(payload).value
                 except MessageError:
-                    return
+                    return False
                 if isinstance(value, float):
                     self._markers[name] = value
                     if wake:
                         waker.set()
+                    return wake
+                return False
             if key == getattr(waker, "keyexpr", None):
                 waker.route(functools.partial(on_marker, wake=False))
             else:

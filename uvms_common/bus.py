@@ -113,11 +113,13 @@ class Handle(Protocol):
 
 
 class Transport(Protocol):
-    """What an app needs from a bus.  Callbacks may run on any thread."""
+    """What an app needs from a bus.  Callbacks may run on any thread; a
+    subscription's callback returns true when it woke another thread (the
+    transport may then yield to it)."""
 
     def publisher(self, key: str) -> Callable[[bytes], None]: ...
 
-    def subscribe(self, keyexpr: str, callback: Callable[[str, bytes], None]) -> Handle: ...
+    def subscribe(self, keyexpr: str, callback: Callable[..., bool | None]) -> Handle: ...
 
     def get(self, keyexpr: str, timeout: float) -> list[tuple[str, bytes]]: ...
 

@@ -117,6 +117,11 @@ def parse_script(lines: list[str]) -> list[Step]:
     return steps
 
 
+def script_variables(steps: list[Step], kind: str) -> set[str]:
+    """The variables of a script's ``await`` or ``poke`` steps."""
+    return {s.var for s in steps if s.kind == kind}
+
+
 def check_script(lines: list[str]) -> None:
     """Parameter check: the script parses."""
     parse_script(lines)
@@ -149,7 +154,7 @@ class Sequencer:
     _reset: bool = False
 
     def awaited(self) -> set[str]:
-        return {s.var for s in self.steps if s.kind == "await"}
+        return script_variables(self.steps, "await")
 
     def update(self, var: str, value: Any) -> None:
         """Note a variable's new value (awaited variables, SEQ_* controls)."""

@@ -14,7 +14,7 @@ import numpy as np
 
 from uvms_common.app import App, Pub, Sub
 from uvms_common.params import Param
-from uvms_common.sequencer import Sequencer, check_script, parse_script
+from uvms_common.sequencer import Sequencer, check_script, parse_script, script_variables
 
 #: The paper's test procedure, section 6.5.
 PULLEY_SCRIPT = [
@@ -62,8 +62,8 @@ class MissionSequencer(App):
     def bus_variables(cls, config):
         subs, pubs = super().bus_variables(config)
         steps = parse_script(config["script"])
-        return (subs + tuple(sorted({s.var for s in steps if s.kind == "await"})),
-                pubs + tuple(sorted({s.var for s in steps if s.kind == "poke"})))
+        return (subs + tuple(sorted(script_variables(steps, "await"))),
+                pubs + tuple(sorted(script_variables(steps, "poke"))))
 
     def on_startup(self, config):
         self.seq = Sequencer(parse_script(config["script"]),
