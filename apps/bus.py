@@ -266,12 +266,20 @@ class ZenohTransport:
     sender : str
         Attached to every put so a receiver can name the source of a payload
         it cannot decode.
+    owned : bool
+        Close the session on :meth:`close`.
+    remote_only : bool
+        Publish only to other sessions and hear only other sessions: for a
+        container, whose :class:`uvms_common.bus.ContainerBus` delivers the
+        mail between its apps itself.
     """
 
-    def __init__(self, session: "zenoh.Session", *, sender: str = "", owned: bool = True):
+    def __init__(self, session: "zenoh.Session", *, sender: str = "", owned: bool = True,
+                 remote_only: bool = False):
         self.session = session
         self.sender = sender.encode()
         self.owned = owned
+        self._origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self._handles: list[_Handle] = []
         self._lock = threading.Lock()
 
@@ -280,28 +288,26 @@ class ZenohTransport:
         return cls(open_session(connect=endpoints), sender=sender)
 
     def publisher(self, key: str) -> Callable[[bytes], None]:
-        pub = self.session.declare_publisher(key)
+        pub = self.session.declare_publisher(key, allowed_destination=self._origin)
         self._keep(pub)
         attachment = self.sender or None
         return lambda payload: pub.put(payload, attachment=attachment)
 
     def subscribe(self, keyexpr: str, callback):
-        # ``callback`` returns true when it woke another thread.
-        # Runs on zenoh's thread while it holds the GIL: keep it short (the
-        # sender's name is read only when a payload is rejected, see
-        # sender_name).
+        # Runs on zenoh's thread while it holds the GIL, or for a put of the
+        # same session (a container's apps) on the publisher's thread: keep
+        # it short (the sender's name is read only when a payload is
+        # rejected, see sender_name).  No GIL yield here: ``time.sleep(0)``
+        # costs ~90 us (the kernel's timer slack), which a container would
+        # pay on its own thread for every mail between its apps, and the GIL
+        # goes to the woken thread anyway once this returns into zenoh.
         def on_sample(sample):
             try:
-                woke = callback(str(sample.key_expr), sample.payload.to_bytes(),
-                                sample.attachment)
+                callback(str(sample.key_expr), sample.payload.to_bytes(), sample.attachment)
             except Exception:  # never let a callback error reach zenoh's thread
-                return
-            if woke:
-                # Hand the GIL over now to the app thread the callback woke,
-                # which would otherwise find the GIL still held here and sleep
-                # again until this thread returns into zenoh.
-                time.sleep(0)
-        return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample)))
+                pass
+        return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample),
+                                                          allowed_origin=self._origin))
 
     def waker(self, keyexpr: str) -> ChannelWaker:
         """A :class:`ChannelWaker` whose fast key is ``keyexpr``."""

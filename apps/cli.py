@@ -1,6 +1,6 @@
 """The ``uvms`` command.
 
-Subcommands: ``db``, ``app``, ``apps``, ``validate``, ``launch``, ``scope``,
+Subcommands: ``db``, ``app``, ``container``, ``apps``, ``validate``, ``launch``, ``scope``,
 ``poke``, ``ps``, ``log``, ``trials``, ``plot``.  ``uvms COMMAND --help`` for each.
 """
 
@@ -99,6 +99,16 @@ def cmd_app(args) -> int:
     _exit_now(run_process(runtime, endpoints))
 
 
+def cmd_container(args) -> int:
+    from .runner import BusOptions, build_group, run_group
+    if not args.mission:
+        raise ConfigError("uvms container: --mission FILE is required (the container is "
+                          "declared there)")
+    group, endpoints = build_group(args.name, mission_file=args.mission, overrides=args.overrides,
+                                   opts=BusOptions(args.community, args.port, args.connect))
+    _exit_now(run_group(group, endpoints))
+
+
 def _exit_now(code: int) -> None:
     """End an app process at once: zenoh's threads must not hold up the exit
     (a process that lingers after its db or launcher died is an orphan)."""
@@ -120,6 +130,9 @@ def cmd_validate(args) -> int:
     print(f"{args.file}: ok: mission {mission.name}, community {s['community']}, "
           f"port {s['port']}, clock {s['clock']}, {len(mission.processes)} processes: "
           + ", ".join(p.name for p in mission.processes))
+    for cname, members in mission.containers().items():
+        print(f"container {cname}: one process, one thread: "
+              + ", ".join(p.name for p in members))
     if s["clock"] == "lockstep":
         print("lockstep: each step runs a process after the ones it shares variables with")
         for name, w in mission.chain_waits().items():
@@ -197,6 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_bus_options(p)
     _add_set(p)
     p.set_defaults(func=cmd_app)
+
+    p = sub.add_parser("container", help="run a mission's container: its apps in one process "
+                       "and one thread (processes with `container: NAME`)")
+    p.add_argument("name", metavar="NAME", help="the container's name in the mission file")
+    _add_bus_options(p)
+    _add_set(p)
+    p.set_defaults(func=cmd_container)
 
     p = sub.add_parser("apps", help="list the apps")
     p.set_defaults(func=cmd_apps)

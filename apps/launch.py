@@ -47,6 +47,8 @@ class Child:
     name: str
     argv: list[str]
     spec: ProcessSpec | None = None
+    #: the apps it runs (their liveliness tokens show it is up)
+    members: tuple[str, ...] = ()
     proc: subprocess.Popen | None = None
     restarts: int = 0
     restart_at: float | None = None
@@ -89,6 +91,27 @@ class _Output:
         self.line("launch", text)
 
 
+def _children(mission: Mission, base: list[str], sets: list[str]) -> list[Child]:
+    """One child per process, or per container at the place of its first app."""
+    out, containers = [], mission.containers()
+    for p in mission.processes:
+        if not p.container:
+            out.append(Child(p.name, base + ["app", p.app, "--mission", str(mission.path),
+                                             "--name", p.name] + sets, spec=p,
+                             members=(p.name,)))
+        elif containers[p.container][0] is p:
+            members = containers[p.container]
+            # The container as launch sees it: required when any app of it is.
+            spec = ProcessSpec(index=p.index, app="container", name=p.container, config={},
+                               raw_config={}, remap={}, respawn=False, max_restarts=0,
+                               restart_delay=0.0, required=any(m.required for m in members),
+                               clocked=p.clocked, container=p.container)
+            out.append(Child(p.container, base + ["container", p.container, "--mission",
+                                                  str(mission.path)] + sets, spec=spec,
+                             members=tuple(m.name for m in members)))
+    return out
+
+
 def default_run_dir(mission: Mission) -> Path:
     stamp = _dt.datetime.now(_dt.timezone.utc).strftime("%Y%m%dT%H%M%SZ")
     return Path(mission.settings["log_dir"]) / f"{mission.name}-{stamp}"
@@ -103,14 +126,13 @@ class Launcher:
         self.run_dir = run_dir
         self.settings = mission.settings
         self.community = self.settings["community"]
-        names = ["db"] + [p.name for p in mission.processes] + ["launch"]
-        self.out = _Output(stream, max(len(n) for n in names))
         base = [python, "-m", "apps.cli"]
         sets = [a for o in mission.overrides for a in ("--set", o)]
-        self.db = Child("db", base + ["db", "--mission", str(mission.path)] + sets)
-        self.children = [Child(p.name, base + ["app", p.app, "--mission", str(mission.path),
-                                               "--name", p.name] + sets, spec=p)
-                         for p in mission.processes]
+        self.db = Child("db", base + ["db", "--mission", str(mission.path)] + sets,
+                        members=("db",))
+        self.children = _children(mission, base, sets)
+        names = ["db", "launch"] + [c.name for c in self.children]
+        self.out = _Output(stream, max(len(n) for n in names))
         self.env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.env[ENV_RUN_DIR] = str(run_dir.resolve())
         self.env[ENV_EPOCH] = repr(time.time())
@@ -152,7 +174,7 @@ class Launcher:
     def _wait_up(self, child: Child, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:
-            if self._is_alive(child.name):
+            if all(self._is_alive(name) for name in child.members):
                 return
             code = child.proc.poll()
             if code is not None:
@@ -161,8 +183,10 @@ class Launcher:
                                   "before it came up")
             if self.stop_requested.wait(0.02):
                 raise KeyboardInterrupt
+        missing = [name for name in child.members if not self._is_alive(name)]
+        what = "" if missing == [child.name] else f" ({', '.join(missing)} not up)"
         raise LaunchError(f"process {child.name!r} did not come up within {timeout:g} s "
-                          "(no liveliness token)")
+                          f"(no liveliness token{what})")
 
     def _on_progress(self, key: str, payload: bytes, sender=None) -> None:
         try:
@@ -208,7 +232,9 @@ class Launcher:
             for child in self.children:
                 self._spawn(child)
                 self._wait_up(child, timeout)
-            self.out.note(f"all {len(self.children) + 1} processes up")
+            apps = sum(len(c.members) for c in self.children)
+            self.out.note(f"all {len(self.children) + 1} processes up"
+                          + (f" (the db and {apps} apps)" if apps != len(self.children) else ""))
             code = self._watch()
         except LaunchError as exc:
             self.out.note(f"error: {exc}")

@@ -1,4 +1,5 @@
-"""Running one app as its own process (``uvms app NAME`` and ``uvms db``).
+"""Running one app as its own process (``uvms app NAME`` and ``uvms db``),
+or a mission's container of apps (``uvms container NAME``).
 
 The process connects to its community's db (or, for the db, becomes the
 router), runs the app until SIGTERM/SIGINT, the loss of its launcher, or
@@ -26,8 +27,10 @@ from dataclasses import dataclass, field
 from typing import Sequence
 
 from uvms_common.app import AppRuntime
+from uvms_common.bus import ContainerBus
 from uvms_common.clock import make_clock
-from uvms_common.errors import ConfigError
+from uvms_common.errors import ArgumentError, ConfigError
+from uvms_common.group import AppGroup
 from uvms_common.mission import GLOBAL_PARAMS, load_mission, parse_override
 from uvms_common.params import resolve
 
@@ -152,6 +155,37 @@ def build_runtime(app_name: str, *, mission_file: str | None, instance: str | No
     return runtime, opts.endpoints(settings)
 
 
+def build_group(container: str, *, mission_file: str, overrides: Sequence[str],
+                opts: BusOptions) -> tuple[AppGroup, list[str]]:
+    """The runtimes of a mission's container, as an :class:`AppGroup`."""
+    mission = load_mission(mission_file, overrides=overrides, app_lookup=app_class)
+    members = mission.containers().get(container)
+    if not members:
+        known = ", ".join(mission.containers()) or "none"
+        raise ConfigError(f"no container named {container!r}; containers: {known}",
+                          file=str(mission.path))
+    runtimes, endpoints = [], []
+    for spec in members:
+        rt, endpoints = build_runtime(spec.app, mission_file=mission_file, instance=spec.name,
+                                      overrides=overrides, opts=opts)
+        runtimes.append(rt)
+    try:
+        return AppGroup(runtimes, name=container), endpoints
+    except ArgumentError as exc:
+        raise ConfigError(f"container {container!r}: {exc}", file=str(mission.path)) from None
+
+
+def run_group(group: AppGroup, endpoints: list[str]) -> int:
+    """Open one bus session for a container's apps, run them, close."""
+    session = bus.open_session(connect=endpoints)
+    shared = ContainerBus(bus.ZenohTransport(session, sender=group.name, owned=False,
+                                             remote_only=True))
+    for rt in group.runtimes:
+        rt.transport = shared.transport()
+    group.flush = shared.flush
+    return _run_signalled(group, group.runtimes[0], session, closing=[shared.base])
+
+
 def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     """Open the bus, run the app, close; returns the exit code."""
     if runtime.app_cls.NAME == "db":
@@ -161,23 +195,40 @@ def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     else:
         session = bus.open_session(connect=endpoints)
     runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
+    return _run_signalled(runtime, runtime, session)
+
+
+def _run_signalled(runner: "AppRuntime | AppGroup", runtime: AppRuntime, session,
+                   closing=()) -> int:
+    """Run ``runner`` (an app or a container) until a signal, the loss of
+    the launcher or its own stop; close its transports, ``closing`` and
+    ``session``."""
     tune_process()
 
     def on_signal(signum, frame):
         # No locks in a signal handler: it may interrupt the main thread while
         # that holds one.  A flag for the run loop, and SIGALRM's default
         # action (terminate) as a backstop should the loop be stuck.
-        runtime.stop_from_signal(0, f"signal {signal.Signals(signum).name}")
+        runner.stop_from_signal(0, f"signal {signal.Signals(signum).name}")
         signal.signal(signal.SIGALRM, signal.SIG_DFL)
         signal.alarm(4)
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
-    _watch_parent(runtime)
+    _watch_parent(runtime)   # a container's apps share one stop
+
+    def close():
+        runtimes = runner.runtimes if isinstance(runner, AppGroup) else [runner]
+        for t in [rt.transport for rt in runtimes] + list(closing):
+            t.close()
+        try:
+            session.close()     # once more for a container (its transports do not own it)
+        except Exception:
+            pass
     try:
-        code = runtime.run()
+        code = runner.run()
     finally:
         # Closing a zenoh session can block on a dead peer: never hang on exit.
-        closer = threading.Thread(target=runtime.transport.close, daemon=True)
+        closer = threading.Thread(target=close, daemon=True)
         closer.start()
         closer.join(2.0)
     sys.stdout.flush()

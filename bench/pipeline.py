@@ -1,10 +1,14 @@
 """The pulley mission's pipeline: speed, latency and memory.
 
 1. lockstep over the bus: ``missions/pulley.yaml`` launched with every
-   process separate; real-time factor = simulated time / wall time from the
-   first NAV_TRUTH to MISSION_COMPLETE (goal >= 10x);
+   process separate, and ``missions/pulley_composed.yaml`` with the apps in
+   two containers (the simulated world; the control chain); real-time
+   factor = simulated time / wall time from the first NAV_TRUTH to
+   MISSION_COMPLETE (goal >= 10x);
 2. in-process: the same mission on the in-memory bus (goal >= 50x);
-3. realtime: ``missions/pulley_realtime.yaml``; pose-to-thrust latency
+3. realtime: ``missions/pulley_realtime.yaml``, and
+   ``missions/pulley_realtime_composed.yaml`` with the control chain in one
+   container; pose-to-thrust latency
    through the pipeline, from the publication of each MOCAP_POSE to the
    publication of the THRUSTER_CMD computed from it (the envelopes' times,
    stamped by the publishers on the one system clock), while the controller
@@ -15,7 +19,7 @@
 4. the peak RSS (VmHWM) of every process of the over-the-bus runs.
 
 Prints the figures and writes ``bench/results/pipeline.json``.
-``--quick`` skips the 36 s realtime run.
+``--quick`` skips the two 36 s realtime runs.
 """
 
 from __future__ import annotations
@@ -53,7 +57,9 @@ def _process_rss(path: str) -> dict[str, int]:
             if path.encode() not in cmd:
                 continue
             args = [c.decode() for c in cmd]
-            name = args[args.index("--name") + 1] if "--name" in args else args[3]
+            # `uvms app NAME --name N`, `uvms container NAME`, `uvms db|launch`
+            name = (args[args.index("--name") + 1] if "--name" in args
+                    else f"{args[4]} (container)" if args[3] == "container" else args[3])
             for line in (d / "status").read_text().splitlines():
                 if line.startswith("VmHWM:"):
                     out[name] = int(line.split()[1])
@@ -126,13 +132,15 @@ def _launch(mission: str, port: int, out: Path, watch: list[str], extra=()) -> t
     return w, rss
 
 
-def lockstep_bus(tmp: Path) -> dict:
-    mission = str(ROOT / "missions" / "pulley.yaml")
-    w, rss = _launch(mission, bus.free_port(), tmp / "lockstep", ["NAV_TRUTH", "MISSION_COMPLETE"])
+def lockstep_bus(tmp: Path, mission_file: str = "pulley.yaml") -> dict:
+    mission = str(ROOT / "missions" / mission_file)
+    w, rss = _launch(mission, bus.free_port(), tmp / mission_file,
+                     ["NAV_TRUTH", "MISSION_COMPLETE"])
     first, done = w.samples["NAV_TRUTH"][0], w.samples["MISSION_COMPLETE"][0]
     wall = done[0] - first[0]
     sim = done[1].time - first[1].time
-    return {"sim_s": sim, "wall_s": wall, "real_time_factor": sim / wall,
+    return {"mission": f"missions/{mission_file}", "sim_s": sim, "wall_s": wall,
+            "real_time_factor": sim / wall,
             "steps": len(w.samples["NAV_TRUTH"]), "ms_per_step": 1e3 * wall / max(
                 1, round(sim / 0.02)), "goal": 10.0, "peak_rss_kb": rss}
 
@@ -161,9 +169,9 @@ def _pose_to_thrust(poses: list[float], cmds: list[float]) -> list[float]:
     return lat
 
 
-def realtime(tmp: Path) -> dict:
-    mission = str(ROOT / "missions" / "pulley_realtime.yaml")
-    w, rss = _launch(mission, bus.free_port(), tmp / "realtime",
+def realtime(tmp: Path, mission_file: str = "pulley_realtime.yaml") -> dict:
+    mission = str(ROOT / "missions" / mission_file)
+    w, rss = _launch(mission, bus.free_port(), tmp / mission_file,
                      ["MOCAP_POSE", "THRUSTER_CMD", "KINEMATIC_CONTROLLER_STATUS",
                       "MISSION_PHASE"])
     rates = [m.value.tick_hz for _, m in w.samples["KINEMATIC_CONTROLLER_STATUS"]
@@ -183,47 +191,62 @@ def realtime(tmp: Path) -> dict:
                                 [m.time for _, m in w.samples["THRUSTER_CMD"]])
     arrived = _pose_to_thrust([t for t, _ in poses],
                               [t for t, _ in w.samples["THRUSTER_CMD"]])
-    return {"latency_ms": summary(published), "observed_latency_ms": summary(arrived),
+    return {"mission": f"missions/{mission_file}",
+            "latency_ms": summary(published), "observed_latency_ms": summary(arrived),
             "goal_p99_ms": 5.0,
             "control_rate_hz": {"median": float(np.median(rates)), "min": float(min(rates)),
                                 "max": float(max(rates)), "reports": len(rates)},
             "peak_rss_kb": rss}
 
 
+def _met(ok: bool) -> str:
+    return "met" if ok else "NOT met"
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="skip the realtime run")
+    ap.add_argument("--quick", action="store_true", help="skip the realtime runs")
     args = ap.parse_args()
     import tempfile
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         report = {"benchmark": "pipeline", "cpu_count": os.cpu_count(),
-                  "in_process": in_process(), "lockstep_bus": lockstep_bus(tmp)}
+                  "in_process": in_process(), "lockstep_bus": lockstep_bus(tmp),
+                  "lockstep_bus_composed": lockstep_bus(tmp, "pulley_composed.yaml")}
         if not args.quick:
             report["realtime"] = realtime(tmp)
-    ip, ls = report["in_process"], report["lockstep_bus"]
+            report["realtime_composed"] = realtime(tmp, "pulley_realtime_composed.yaml")
+    ip = report["in_process"]
     print("pulley mission (35.5 s of simulated time)")
-    print(f"  lockstep over the bus : {ls['real_time_factor']:6.1f}x real time "
-          f"({ls['ms_per_step']:.2f} ms per 20 ms step; goal >= 10x: "
-          f"{'met' if ls['real_time_factor'] >= 10 else 'NOT met'})")
-    print(f"  in-process            : {ip['real_time_factor']:6.1f}x real time "
+    for key, how in (("lockstep_bus", "every process separate"),
+                     ("lockstep_bus_composed", "2 containers: world, control")):
+        ls = report[key]
+        print(f"  lockstep over the bus, {how:29s}: {ls['real_time_factor']:5.1f}x real time "
+              f"({ls['ms_per_step']:.2f} ms per 20 ms step; goal >= 10x: "
+              f"{_met(ls['real_time_factor'] >= 10)})")
+    print(f"  in-process: {ip['real_time_factor']:6.1f}x real time "
           f"(median of 3 {ip['real_time_factor_median']:.1f}x; goal >= 50x: "
-          f"{'met' if ip['real_time_factor'] >= 50 else 'NOT met'})")
-    if "realtime" in report:
-        rt = report["realtime"]
+          f"{_met(ip['real_time_factor'] >= 50)})")
+    for key, how in (("realtime", "every process separate"),
+                     ("realtime_composed", "control chain in 1 container")):
+        if key not in report:
+            continue
+        rt = report[key]
         lat, obs, rate = rt["latency_ms"], rt["observed_latency_ms"], rt["control_rate_hz"]
-        print(f"  realtime pose->thrust : p50 {lat['p50']:.2f} ms  p99 {lat['p99']:.2f} ms "
+        print(f"  realtime, {how}:")
+        print(f"    pose->thrust : p50 {lat['p50']:.2f} ms  p99 {lat['p99']:.2f} ms "
               f"(n {lat['n']}, publication to publication; goal p99 <= 5 ms: "
-              f"{'met' if lat['p99'] <= 5 else 'NOT met'})")
+              f"{_met(lat['p99'] <= 5)})")
         print(f"    as seen by an observer: p50 {obs['p50']:.2f} ms  p99 {obs['p99']:.2f} ms "
               "(arrival to arrival at this script's session)")
-        print(f"  realtime control rate : median {rate['median']:.2f} Hz, "
+        print(f"    control rate : median {rate['median']:.2f} Hz, "
               f"min {rate['min']:.2f}, max {rate['max']:.2f} (goal 50 Hz +- 2 %)")
-    print("  peak RSS per process (MB), lockstep run"
-          + (" / realtime run" if "realtime" in report else "") + ":")
-    for name, kb in sorted(ls["peak_rss_kb"].items()):
-        other = report.get("realtime", {}).get("peak_rss_kb", {}).get(name)
-        print(f"    {name:22s} {kb / 1024:6.1f}" + (f" / {other / 1024:6.1f}" if other else ""))
+    for key in ("lockstep_bus", "lockstep_bus_composed", "realtime", "realtime_composed"):
+        if key not in report:
+            continue
+        print(f"  peak RSS per process (MB), {report[key]['mission']}:")
+        for name, kb in sorted(report[key]["peak_rss_kb"].items()):
+            print(f"    {name:26s} {kb / 1024:6.1f}")
     dest = ROOT / "bench" / "results" / "pipeline.json"
     dest.parent.mkdir(parents=True, exist_ok=True)
     dest.write_text(json.dumps(report, indent=2))

@@ -312,3 +312,55 @@ def test_warp_clock_mission_runs_on_warped_time(procs, tmp_path, port):
     assert len(recs) >= 3
     ratio = (recs[-1].time - recs[0].time) / (recs[-1].wall_time - recs[0].wall_time)
     assert ratio == pytest.approx(20.0, rel=0.2)
+
+
+CONTAINER_MISSION = """\
+mission: box
+global:
+  community: box
+  port: {port}
+  logger: false
+  startup_timeout: 30
+processes:
+  - app: relay
+    name: first
+    container: box
+    remap: {{OUT: MID}}
+    config: {{gain: 2.0}}
+  - app: relay
+    name: second
+    container: box
+    remap: {{IN: MID}}
+    config: {{gain: 3.0}}
+"""
+
+
+def test_a_container_runs_its_apps_in_one_process_on_the_bus(launched, procs, port):
+    p, client, path, out = launched(CONTAINER_MISSION.format(port=port), community="box")
+    log = (path.parent / "launch.log").read_text()
+    assert "all 2 processes up (the db and 2 apps)" in log   # one container for two apps
+    assert len(pids_with("container", "box", str(path))) == 1
+    r = procs.run("poke", "--port", str(port), "--community", "box", "IN=1.5")
+    assert r.returncode == 0, r.stderr
+    row = wait_for(lambda: (row := client.value("OUT")) and row.value == 9.0 and row,
+                   what="the chain's output")
+    assert row.source == "second"
+    # each app is on the bus under its own name, with its own status
+    r = procs.run("ps", "--port", str(port), "--community", "box")
+    assert r.returncode == 0, r.stderr
+    assert "first" in r.stdout and "second" in r.stdout
+    assert client.value("MID").value == 3.0 and client.value("MID").seq == 1
+    # the container is one process for launch: its death ends the mission, named
+    os.kill(pids_with("container", "box", str(path))[0], signal.SIGKILL)
+    assert p.wait(30) == 1
+    assert "required process 'box' died" in (path.parent / "launch.log").read_text()
+
+
+@pytest.mark.parametrize("args, fragment", [
+    (["container", "box"], "--mission FILE is required"),
+    (["container", "nope", "--mission", "missions/pulley_composed.yaml"],
+     "no container named 'nope'; containers: world, control"),
+])
+def test_container_command_errors(procs, args, fragment):
+    r = procs.run(*args)
+    assert r.returncode == 2 and fragment in r.stderr, r.stderr

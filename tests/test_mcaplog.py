@@ -140,6 +140,27 @@ def test_round_trip_with_mcap_reader(tmp_path, chunked):
     assert LogReader(path).finished
 
 
+def test_checked_mail_is_logged_as_it_came(tmp_path):
+    # the logger passes checked=True for mail the runtime decoded: the same
+    # records as a write that checks the value again
+    writes = [(v, messages.decode(messages.encode(m.type, m.value, time=m.time,
+                                                  source=m.source, seq=m.seq)))
+              for v, m in _sample_writes()]
+    for name, checked in (("a.mcap", False), ("b.mcap", True)):
+        with LogWriter(tmp_path / name, clock=FakeClock(), community="auv") as w:
+            for var, msg in writes:
+                w.write(var, msg, key=f"uvms/auv/{var}", checked=checked)
+    assert _got(read_log(tmp_path / "b.mcap")) == _got(read_log(tmp_path / "a.mcap")) \
+        == _expected(writes)
+
+
+def test_unchecked_writes_are_still_checked(tmp_path):
+    with LogWriter(tmp_path / "c.mcap", clock=FakeClock(), community="auv") as w:
+        with pytest.raises(MessageError, match="DEPTH.*time nan is not a finite number"):
+            w.write("DEPTH", Message("double", 1.0, float("nan"), "sim", 1))
+        assert w.count == 0
+
+
 def test_schema_is_self_contained_and_describes_the_record(tmp_path):
     path = tmp_path / "s.mcap"
     _write_log(path, _sample_writes(1))

@@ -2,10 +2,10 @@
 
 from __future__ import annotations
 
-
 import pytest
 
 from apps.registry import app_class
+from tests.conftest import ROOT
 from uvms_common.errors import ConfigError
 from uvms_common.mission import load_mission
 
@@ -40,6 +40,21 @@ BAD = [
      "not a variable relay"),
     ("top level", GOOD + "extras: 1\n", 12, "extras", "unknown top-level key"),
     ("process not a mapping", GOOD + "  - relay\n", 12, "processes[2]", "mapping"),
+    ("container named as a process",
+     GOOD.replace("  - app: relay\n", "  - app: relay\n    container: counter\n"), 8,
+     "processes[0].container", "container 'counter' has the name of a process"),
+    ("container name", GOOD.replace("  - app: relay\n", "  - app: relay\n    container: a-b\n"),
+     8, "processes[0].container", "not a valid name"),
+    ("respawn in a container",
+     GOOD.replace("  - app: counter\n", "  - app: counter\n    container: box\n"
+                  "    respawn: true\n"), 13, "processes[1].respawn",
+     "respawn applies to the container"),
+    ("clocked and unclocked in one lockstep container",
+     GOOD.replace("logger: false", "logger: false\n  clock: lockstep")
+     .replace("  - app: relay\n", "  - app: relay\n    container: box\n")
+     .replace("  - app: counter\n", "  - app: counter\n    container: box\n"
+              "    clocked: false\n"), 15, "processes[1].clocked",
+     "mixes a clocked process (relay) and an unclocked one (counter)"),
 ]
 
 
@@ -126,3 +141,22 @@ def test_validate_shows_the_lockstep_waits(procs):
     lines = {line.split()[0]: line for line in r.stdout.splitlines()[2:]}
     assert "after kinematic_controller" in lines["servo_router"]
     assert "thruster_allocator (previous step)" in lines["plant"]
+
+
+def test_containers_keep_process_order_and_launch_starts_one_process_each(tmp_path):
+    from apps.launch import Launcher
+    mission = load_mission(ROOT / "missions" / "pulley_composed.yaml", app_lookup=app_class)
+    assert {c: [p.name for p in ps] for c, ps in mission.containers().items()} == {
+        "world": ["plant", "pose_source"],
+        "control": ["estimator", "kinematic_controller", "velocity_controller",
+                    "thruster_allocator", "servo_router", "mission_sequencer"]}
+    launcher = Launcher(mission, tmp_path / "run")
+    assert [(c.name, c.members) for c in launcher.children] == [
+        ("logger", ("logger",)),
+        ("world", ("plant", "pose_source")),
+        ("control", ("estimator", "kinematic_controller", "velocity_controller",
+                     "thruster_allocator", "servo_router", "mission_sequencer"))]
+    world = launcher.children[1]
+    assert world.argv[3:5] == ["container", "world"] and world.spec.required
+    # the lockstep chain is the processes' own, whatever runs them
+    assert mission.chain() == [p.name for p in mission.processes if p.clocked]

@@ -1,7 +1,8 @@
 """The pulley experiment over the bus: every process separate, real Zenoh on 127.0.0.1.
 
-Lockstep runs of each scheme; determinism (two runs, and in-process against
-over-the-bus); the realtime control rate and the fail-safe when the
+Lockstep runs of each scheme; determinism (two runs, in-process against
+over-the-bus, and the apps in two containers against separate processes);
+the realtime control rate and the fail-safe when the
 kinematic controller dies.
 """
 
@@ -71,6 +72,18 @@ def test_in_process_equals_over_the_bus(bus_runs, tmp_path):
     _, e_bus = window(bus)
     _, e_local = window(local)
     assert np.array_equal(e_bus, e_local)
+
+
+def test_the_composed_mission_gives_the_same_steps(bus_runs, tmp_path):
+    # world and control in two containers: the same lockstep results as
+    # every process separate
+    composed = run_one(str(ROOT / "missions" / "pulley_composed.yaml"),
+                       ["kinematic_controller.scheme=FMKC", "global.seed=0"],
+                       in_process=False, out_dir=tmp_path)
+    assert composed.series("MISSION_PHASE").values == PHASES
+    _, e_sep = window(bus_runs["FMKC"])
+    _, e_comp = window(composed)
+    assert np.array_equal(e_sep, e_comp)
 
 
 def test_schemes_differ(bus_runs):

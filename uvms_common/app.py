@@ -42,7 +42,7 @@ from typing import Any, Callable, ClassVar, Mapping, NamedTuple
 from . import bus as keys
 from . import messages
 from .clock import Clock, LockstepClock, RealClock
-from .errors import ConfigError, MessageError, TypeConflictError
+from .errors import ConfigError, MessageError, TypeConflictError, UvmsError
 from .params import Param, resolve
 
 
@@ -361,6 +361,7 @@ class AppRuntime:
         self._inbox: collections.deque = collections.deque()
         self._wake = Waker()
         self._stop = threading.Event()
+        self._shared = False    # wakes and stops with other runtimes (share)
         self.exit_code = 0
         self.exit_reason = ""
         self._signal_stop: tuple[int, str] | None = None
@@ -439,13 +440,16 @@ class AppRuntime:
             if sub.wake:
                 self._wake_keys.add(keyexpr)
         inbox, waker = self._inbox, self._wake
+        # Under lockstep only step markers end a wait (the step delivers the
+        # mail), so mail wakes nobody: a wake-up per sample would cost a
+        # thread switch each, for nothing.
+        wakes = sub.wake and self.lockstep is None
 
-        def on_sample(key, payload, sender=None, wake=sub.wake):
-            # On a transport thread: only queue (true: the app thread was woken).
+        def on_sample(key, payload, sender=None, wake=wakes):
+            # On a transport thread: only queue, and wake the app thread.
             inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
-            return wake
         if keyexpr == getattr(waker, "keyexpr", None):
             # The waker's fast key: its samples reach us through the wait itself.
             waker.route(functools.partial(on_sample, wake=False))
@@ -571,7 +575,7 @@ class AppRuntime:
         self._carries_messages = bool(getattr(self.transport, "carries_messages", False))
         fast = self._fast_key()
         make_waker = getattr(self.transport, "waker", None)
-        if fast is not None and make_waker is not None:
+        if fast is not None and make_waker is not None and not self._shared:
             self._wake = make_waker(fast)
             self._subs.append(self._wake)
         if self.config["db_timeout"] > 0:
@@ -683,6 +687,19 @@ class AppRuntime:
             self._guard("status", self._publish_status)
             self._next_status = now + self.config["status_period"]
 
+    def share(self, waker: Waker, stop: threading.Event) -> None:
+        """Wake and stop together with other runtimes that one thread runs
+        (:class:`uvms_common.group.AppGroup`); call before :meth:`start`.
+
+        A stop of any of them (its app failed, it lost the db) stops them
+        all; ``exit_code`` and ``exit_reason`` stay those of the one that
+        stopped.  The transport's own waker (the fast key) is not used: one
+        thread cannot wait in several channels.
+        """
+        if self.app is not None:
+            raise UvmsError(f"{self.instance}: share() after start()")
+        self._wake, self._stop, self._shared = waker, stop, True
+
     def run(self) -> int:
         """Run until stopped (MOOS's Run loop); returns the exit code."""
         if self.app is None:
@@ -693,12 +710,17 @@ class AppRuntime:
             else:
                 self._run_clocked()
         finally:
-            self.poll()  # what arrived before the stop is still delivered
-            self._guard("on_shutdown", self.app.on_shutdown)
-            if self.exit_reason:
-                self.log(f"{self.instance}: stopping: {self.exit_reason}")
-            self.close()
+            self.finish()
         return self.exit_code
+
+    def finish(self) -> None:
+        """After the run loop: deliver what arrived before the stop, run
+        ``on_shutdown``, leave the bus."""
+        self.poll()
+        self._guard("on_shutdown", self.app.on_shutdown)
+        if self.exit_reason:
+            self.log(f"{self.instance}: stopping: {self.exit_reason}")
+        self.close()
 
     def _check_stops(self) -> bool:
         if self._signal_stop is not None:
@@ -732,13 +754,11 @@ class AppRuntime:
                 try:
                     value = messages.decode(payload).value
                 except MessageError:
-                    return False
+                    return
                 if isinstance(value, float):
                     self._markers[name] = value
                     if wake:
                         waker.set()
-                    return wake
-                return False
             if key == getattr(waker, "keyexpr", None):
                 waker.route(functools.partial(on_marker, wake=False))
             else:
@@ -781,25 +801,44 @@ class AppRuntime:
     def _run_lockstep(self) -> None:
         """Lockstep: run step k when the processes this one waits for have
         published their markers for it (see :class:`Lockstep`)."""
-        ls = self.lockstep
-        if ls.master:
-            deadline = time.monotonic() + ls.startup_timeout
-            while not set(ls.members) <= self._members_up:
-                if self._check_stops():
-                    return
-                if time.monotonic() > deadline:
-                    missing = sorted(set(ls.members) - self._members_up)
-                    self.stop(1, f"lockstep: {', '.join(missing)} never came up")
-                    return
-                time.sleep(0.01)
+        if not self._wait_members():
+            return
         k = 0
-        while True:
-            t = ls.t0 + k * ls.dt
-            if not self._wait_ready(t, first=k == 0):
-                return
-            self.step(t)
-            self._publish_marker(t)
+        while self.step_when_ready(k):
             k += 1
+
+    def _wait_members(self) -> bool:
+        """As the chain's master, wait until every member is up; False if
+        stopping (or they never came up)."""
+        ls = self.lockstep
+        if not ls.master:
+            return True
+        deadline = time.monotonic() + ls.startup_timeout
+        while not set(ls.members) <= self._members_up:
+            if self._check_stops():
+                return False
+            if time.monotonic() > deadline:
+                missing = sorted(set(ls.members) - self._members_up)
+                self.stop(1, f"lockstep: {', '.join(missing)} never came up")
+                return False
+            time.sleep(0.01)
+        return True
+
+    def ready(self, k: int) -> bool:
+        """Whether lockstep step ``k`` may run now (no wait)."""
+        ls = self.lockstep
+        return not self._waiting_for(ls.t0 + k * ls.dt, first=k == 0)
+
+    def step_when_ready(self, k: int) -> bool:
+        """Lockstep step ``k``: wait for the processes it comes after, run
+        it, publish its marker.  False if stopping."""
+        ls = self.lockstep
+        t = ls.t0 + k * ls.dt
+        if not self._wait_ready(t, first=k == 0):
+            return False
+        self.step(t)
+        self._publish_marker(t)
+        return True
 
     def _publish_marker(self, t: float) -> None:
         self._marker_pub(messages.encode("double", t, time=t, source=self.instance, seq=0))

@@ -18,6 +18,7 @@ in-process runs and for unit tests of the app anatomy.
 
 from __future__ import annotations
 
+import collections
 import re
 import threading
 from typing import Callable, Protocol
@@ -113,13 +114,12 @@ class Handle(Protocol):
 
 
 class Transport(Protocol):
-    """What an app needs from a bus.  Callbacks may run on any thread; a
-    subscription's callback returns true when it woke another thread (the
-    transport may then yield to it)."""
+    """What an app needs from a bus.  Callbacks may run on any thread,
+    including the publisher's (a put to a subscriber of the same session)."""
 
     def publisher(self, key: str) -> Callable[[bytes], None]: ...
 
-    def subscribe(self, keyexpr: str, callback: Callable[..., bool | None]) -> Handle: ...
+    def subscribe(self, keyexpr: str, callback: Callable[..., None]) -> Handle: ...
 
     def get(self, keyexpr: str, timeout: float) -> list[tuple[str, bytes]]: ...
 
@@ -157,8 +157,8 @@ def keyexpr_matcher(keyexpr: str) -> Callable[[str], bool]:
 
 
 class _Sub:
-    def __init__(self, hub: "InMemoryHub", matches, cb):
-        self.hub, self.matches, self.cb = hub, matches, cb
+    def __init__(self, hub: "InMemoryHub", matches, cb, owner=None):
+        self.hub, self.matches, self.cb, self.owner = hub, matches, cb, owner
 
     def close(self):
         with self.hub._lock:
@@ -190,16 +190,18 @@ class InMemoryHub:
         self._token_watchers: list[_Sub] = []
         self._routes: dict[str, list[_Sub]] = {}   # key -> matching subscribers
 
-    def transport(self) -> "InMemoryTransport":
-        return InMemoryTransport(self)
+    def transport(self, *, remote_only: bool = False) -> "InMemoryTransport":
+        return InMemoryTransport(self, remote_only=remote_only)
 
-    def _put(self, key: str, payload: bytes):
+    def _put(self, key: str, payload: bytes, origin: "InMemoryTransport | None" = None):
         with self._lock:
             self._latest[key] = payload
             subs = self._routes.get(key)
             if subs is None:
                 subs = self._routes[key] = [s for s in self._subs if s.matches(key)]
         for s in subs:
+            if s.owner is not None and s.owner is origin:
+                continue    # a remote_only transport does not hear itself
             s.cb(key, payload)
 
     def _set_token(self, key: str, alive: bool):
@@ -233,15 +235,18 @@ class InMemoryTransport:
 
     carries_messages = True
 
-    def __init__(self, hub: InMemoryHub):
+    def __init__(self, hub: InMemoryHub, *, remote_only: bool = False):
         self.hub = hub
         self._handles: list = []
+        # As the Zenoh transport's remote_only: its puts skip its own
+        # subscriptions (a ContainerBus delivers those itself).
+        self._owner = self if remote_only else None
 
     def publisher(self, key: str):
-        return lambda payload: self.hub._put(key, payload)
+        return lambda payload: self.hub._put(key, payload, self._owner)
 
     def subscribe(self, keyexpr, callback):
-        sub = _Sub(self.hub, keyexpr_matcher(keyexpr), callback)
+        sub = _Sub(self.hub, keyexpr_matcher(keyexpr), callback, self._owner)
         with self.hub._lock:
             self.hub._subs.append(sub)
             self.hub._routes.clear()
@@ -283,3 +288,105 @@ class _WatchHandle:
         with self.hub._lock:
             if self.sub in self.hub._token_watchers:
                 self.hub._token_watchers.remove(self.sub)
+
+
+class ContainerBus:
+    """The bus of a container's apps (:mod:`uvms_common.group`): their mail
+    to each other stays in the process, the rest goes out in bursts.
+
+    Each app gets a :meth:`transport` over the container's own one (a
+    ``remote_only`` Zenoh transport on a shared session: it neither
+    delivers the session's own puts back to it nor hands them to Zenoh's
+    local routing).  A put is delivered at once, on the publisher's thread,
+    to the matching subscriptions of the container's apps, and queued for
+    the bus; :meth:`flush` sends the queue, in order, when the container is
+    about to wait and after each pass over its apps.  One burst costs one
+    wake-up of Zenoh's sending thread (~50 us on a 2-core VM) where puts
+    spread over a pass would each pay it.
+
+    Parameters
+    ----------
+    base : Transport
+        The container's transport to the bus.
+    """
+
+    def __init__(self, base):
+        self.base = base
+        self._subs: list[_LocalSub] = []
+        self._routes: dict[str, list[_LocalSub]] = {}
+        self._outbox: collections.deque = collections.deque()
+
+    def transport(self) -> "ContainerTransport":
+        return ContainerTransport(self)
+
+    def flush(self) -> None:
+        """Send what the apps published since the last flush (their thread)."""
+        outbox = self._outbox
+        while outbox:
+            put, payload = outbox.popleft()
+            put(payload)
+
+    def _publisher(self, key: str) -> Callable[[bytes], None]:
+        remote = self.base.publisher(key)
+        queue, routes = self._outbox.append, self._routes
+
+        def put(payload):
+            subs = routes.get(key)
+            if subs is None:
+                subs = routes[key] = [s for s in self._subs if s.matches(key)]
+            for s in subs:
+                try:
+                    s.cb(key, payload, None)
+                except Exception:   # as on a transport thread: never reach the publisher
+                    pass
+            queue((remote, payload))
+        return put
+
+    def _subscribe(self, keyexpr: str, callback) -> "_LocalSub":
+        sub = _LocalSub(self, keyexpr_matcher(keyexpr), callback,
+                        self.base.subscribe(keyexpr, callback))
+        self._subs.append(sub)
+        self._routes.clear()
+        return sub
+
+
+class _LocalSub:
+    def __init__(self, bus: ContainerBus, matches, cb, remote):
+        self.bus, self.matches, self.cb, self.remote = bus, matches, cb, remote
+
+    def close(self):
+        if self in self.bus._subs:
+            self.bus._subs.remove(self)
+            self.bus._routes.clear()
+        self.remote.close()
+
+
+class ContainerTransport:
+    """One app's :class:`Transport` in a :class:`ContainerBus`."""
+
+    def __init__(self, bus: ContainerBus):
+        self.bus = bus
+        self._handles: list = []
+
+    def publisher(self, key: str) -> Callable[[bytes], None]:
+        return self.bus._publisher(key)
+
+    def subscribe(self, keyexpr: str, callback) -> Handle:
+        sub = self.bus._subscribe(keyexpr, callback)
+        self._handles.append(sub)
+        return sub
+
+    def get(self, keyexpr: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:
+        return self.bus.base.get(keyexpr, timeout=timeout)
+
+    def token(self, keyexpr: str) -> Handle:
+        return self.bus.base.token(keyexpr)
+
+    def watch_tokens(self, keyexpr: str, callback) -> Handle:
+        return self.bus.base.watch_tokens(keyexpr, callback)
+
+    def close(self) -> None:
+        """Leave the container's subscriptions (the container closes its bus)."""
+        for h in self._handles:
+            h.close()
+        self._handles.clear()

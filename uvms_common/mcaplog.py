@@ -256,6 +256,7 @@ class LogWriter:
         self._last_tick: float | None = None
         self._tick_dt = 0.0
         self._closed = False
+        self._topics: dict[tuple, tuple[str, dict[str, str]]] = {}
         self.count = 0
         try:
             self._file: IO[bytes] = open(self.path, "wb" if overwrite else "xb")
@@ -293,7 +294,8 @@ class LogWriter:
             meta["community"] = self.community
         return topic, meta
 
-    def write(self, variable: str, msg: Message, *, key: str | None = None) -> None:
+    def write(self, variable: str, msg: Message, *, key: str | None = None,
+              checked: bool = False) -> None:
         """Append one bus variable.
 
         Parameters
@@ -304,6 +306,10 @@ class LogWriter:
             The decoded envelope; its ``time`` becomes the log time.
         key : str, optional
             The full Zenoh key it arrived on (``uvms/C/VAR``).
+        checked : bool
+            ``msg`` comes from :func:`uvms_common.messages.decode` (the
+            runtime's mail): its value already fits its type and its time is
+            finite, so they are not checked again.
 
         Raises
         ------
@@ -318,17 +324,23 @@ class LogWriter:
         if not isinstance(variable, str) or not variable:
             raise ArgumentError(f"variable: must be a non-empty string, got {variable!r}")
         source = msg.source if isinstance(msg.source, str) else str(msg.source)
-        try:
-            value = messages.coerce(msg.type, msg.value)
-        except MessageError as exc:
-            raise MessageError(exc.reason, variable=variable, source=source or None) from None
-        if isinstance(msg.time, bool) or not isinstance(msg.time, (int, float)) \
-                or not math.isfinite(msg.time):
-            raise MessageError(f"time {msg.time!r} is not a finite number",
-                               variable=variable, source=source or None)
+        if checked:
+            value = msg.value
+        else:
+            try:
+                value = messages.coerce(msg.type, msg.value)
+            except MessageError as exc:
+                raise MessageError(exc.reason, variable=variable, source=source or None) from None
+            if isinstance(msg.time, bool) or not isinstance(msg.time, (int, float)) \
+                    or not math.isfinite(msg.time):
+                raise MessageError(f"time {msg.time!r} is not a finite number",
+                                   variable=variable, source=source or None)
         with self._lock:
             self._check_open()
-            topic, meta = self._topic(variable, key)
+            topic_meta = self._topics.get((variable, key))
+            if topic_meta is None:
+                topic_meta = self._topics[(variable, key)] = self._topic(variable, key)
+            topic, meta = topic_meta
             entry = self._channels.get(topic)
             if entry is not None and entry[1] != msg.type:
                 raise LogTypeConflictError(

@@ -16,6 +16,8 @@ A mission has a ``global`` block and a ``processes`` list::
         respawn: true             # restart when it dies (max_restarts, restart_delay)
         remap: {X: DEPTH}         # declared name -> bus name, as ROS remapping
         config: {gain: 2.0}       # checked against the app's declared parameters
+        container: control        # share one process with the other apps of this
+                                  # container (uvms_common.group); default: its own
 
 Everything is checked before anything runs: a YAML error, an unknown app,
 an unknown or mistyped key or a value out of range raises
@@ -31,8 +33,9 @@ from typing import Any, Callable, Sequence
 
 import yaml
 
-from .errors import ConfigError
+from .errors import ArgumentError, ConfigError
 from .app import check_remap
+from .bus import check_variable
 from .params import Param, resolve
 
 GLOBAL_PARAMS: tuple[Param, ...] = (
@@ -64,6 +67,10 @@ PROCESS_PARAMS: tuple[Param, ...] = (
           help="the mission fails when this process dies for good"),
     Param("clocked", bool, True,
           help="under clock: lockstep, a link of the step chain (in process order)"),
+    Param("container", str, "",
+          help="run in this container, one process with the other apps of the same "
+               "container name, on one thread, in process order (default: a process of "
+               "its own)"),
 )
 _PROCESS_MAPS = ("config", "remap")
 
@@ -82,6 +89,8 @@ class ProcessSpec:
     restart_delay: float
     required: bool
     clocked: bool = True
+    #: the container that runs it ("": a process of its own)
+    container: str = ""
     #: the App class (for the variables it reads and writes)
     app_cls: type | None = field(default=None, repr=False, compare=False)
 
@@ -94,6 +103,15 @@ class Mission:
     settings: dict[str, Any]
     processes: list[ProcessSpec] = field(default_factory=list)
     overrides: tuple[str, ...] = ()
+
+    def containers(self) -> dict[str, list[ProcessSpec]]:
+        """Container name -> its processes, in process order (see
+        :mod:`uvms_common.group`)."""
+        out: dict[str, list[ProcessSpec]] = {}
+        for p in self.processes:
+            if p.container:
+                out.setdefault(p.container, []).append(p)
+        return out
 
     def chain(self) -> list[str]:
         """The lockstep chain: the clocked processes, in process order."""
@@ -278,7 +296,8 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
             index=i, app=spec["app"], name=pname, config=config, raw_config=dict(raw_config),
             remap=dict(remap), respawn=spec["respawn"], max_restarts=spec["max_restarts"],
             restart_delay=spec["restart_delay"], required=spec["required"],
-            clocked=spec["clocked"], app_cls=app_cls))
+            clocked=spec["clocked"], container=spec["container"], app_cls=app_cls))
+    _check_containers(mission, lines)
     if settings["logger"] and not any(p.app == "logger" for p in mission.processes):
         # Started by default, first, so it records every other process.
         logger = app_lookup("logger", file=file, key="global.logger")
@@ -287,3 +306,36 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
             config=resolve(logger.param_list(), {}, where="logger"), raw_config={}, remap={},
             respawn=True, max_restarts=3, restart_delay=0.5, required=True, clocked=False))
     return mission
+
+
+def _check_containers(mission: Mission, lines: dict[str, int]) -> None:
+    """A container is one OS process: its name is not a process's, its
+    members do not respawn alone, and under lockstep they are all clocked
+    or all not (one thread cannot both step and run free)."""
+    file = str(mission.path)
+    names = {p.name for p in mission.processes}
+    lockstep = mission.settings["clock"] == "lockstep"
+    for cname, members in mission.containers().items():
+        first = members[0]
+        where = f"processes[{first.index}].container"
+        if cname in names or cname == "db":
+            raise ConfigError(f"container {cname!r} has the name of a process",
+                              file=file, line=lines.get(where), key=where)
+        try:
+            check_variable(cname)
+        except ArgumentError:
+            raise ConfigError(f"container {cname!r}: not a valid name (letters, digits, _)",
+                              file=file, line=lines.get(where), key=where) from None
+        for p in members:
+            where = f"processes[{p.index}]"
+            if p.respawn:
+                raise ConfigError(f"process {p.name!r} is in container {cname!r}, which runs "
+                                  "as one process: respawn applies to the container, not to "
+                                  "one of its apps", file=file,
+                                  line=lines.get(f"{where}.respawn"), key=f"{where}.respawn")
+            if lockstep and p.clocked != first.clocked:
+                clocked, free = (first, p) if first.clocked else (p, first)
+                raise ConfigError(f"container {cname!r} mixes a clocked process "
+                                  f"({clocked.name}) and an unclocked one ({free.name}) "
+                                  "under clock: lockstep", file=file,
+                                  line=lines.get(f"{where}.clocked"), key=f"{where}.clocked")

@@ -59,8 +59,9 @@ class Logger(App):
     def on_new_mail(self, mail):
         for m in mail:
             try:
+                # checked: the runtime decoded and checked it
                 self.writer.write(m.name, Message(m.type, m.value, m.time, m.source, m.seq),
-                                  key=m.key)
+                                  key=m.key, checked=True)
             except Exception as exc:  # one bad record must not stop the log
                 self._rt.errors += 1
                 self._rt.last_error = f"log {m.name}: {exc}"

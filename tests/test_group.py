@@ -1,0 +1,190 @@
+"""Containers: several apps on one thread (uvms_common.group) over a
+ContainerBus, on the in-memory bus (the Zenoh case is in
+tests/test_bus_integration.py and tests/test_pulley_integration.py)."""
+
+from __future__ import annotations
+
+import threading
+
+import pytest
+
+from apps.demo.app import Relay
+from apps.registry import app_class
+from tests.conftest import ROOT, wait_for
+from uvms_common import bus as keys
+from uvms_common import messages
+from uvms_common.app import App, AppRuntime
+from uvms_common.bus import ContainerBus, InMemoryHub
+from uvms_common.clock import LockstepClock
+from uvms_common.errors import ArgumentError, UvmsError
+from uvms_common.group import AppGroup
+from uvms_common.inprocess import run_in_process
+from uvms_common.mission import load_mission
+
+COMMUNITY = "g"
+
+
+def relay_chain(hub: InMemoryHub, n: int = 3) -> tuple[AppGroup, list]:
+    """Relays X0 -> X1 -> ... -> Xn (gain 2) in one group; returns it and,
+    per flush that sent relay output, the relays whose output it sent."""
+    runtimes = [AppRuntime(Relay, transport=None, community=COMMUNITY, instance=f"r{i}",
+                           config={"gain": 2.0}, remap={"IN": f"X{i}", "OUT": f"X{i + 1}"})
+                for i in range(n)]
+    group = AppGroup(runtimes, name="chain")
+    cbus = ContainerBus(hub.transport(remote_only=True))
+    for rt in runtimes:
+        rt.transport = cbus.transport()
+    bursts: list[list[str]] = []
+
+    def flush():
+        sent = [m.source for m in (messages.decode(p) for _, p in cbus._outbox)
+                if m.type == "double"]
+        if sent:
+            bursts.append(sent)
+        cbus.flush()
+    group.flush = flush
+    return group, bursts
+
+
+class Observer:
+    """A transport outside the group: what the rest of the bus sees."""
+
+    def __init__(self, hub: InMemoryHub, var: str):
+        self.t = hub.transport()
+        self.got: list[messages.Message] = []
+        self.t.subscribe(keys.var_key(COMMUNITY, var),
+                         lambda k, p, s=None: self.got.append(messages.decode(p)))
+
+    def put(self, var: str, value: float) -> None:
+        self.t.publisher(keys.var_key(COMMUNITY, var))(
+            messages.encode("double", value, time=0.0, source="test", seq=1))
+
+
+def run_in_thread(group: AppGroup) -> threading.Thread:
+    th = threading.Thread(target=group.run, daemon=True)
+    th.start()
+    wait_for(lambda: all(rt.app is not None for rt in group.runtimes), what="the group to start")
+    return th
+
+
+def test_a_chain_in_a_group_completes_in_one_pass_and_nothing_is_delivered_twice():
+    hub = InMemoryHub()
+    group, flushes = relay_chain(hub)
+    out = Observer(hub, "X3")
+    th = run_in_thread(group)
+    try:
+        out.put("X0", 1.5)
+        wait_for(lambda: out.got, what="X3 from the end of the chain")
+        assert out.got[0].value == 12.0 and out.got[0].source == "r2"
+    finally:
+        group.stop()
+        th.join(5)
+    assert not th.is_alive()
+    # each relay saw its input once: the group's own puts do not come back
+    # through the bus (remote_only), only directly
+    assert [rt.app.relayed for rt in group.runtimes] == [1, 1, 1]
+    assert group.exit_code == 0
+
+
+def test_mail_between_members_goes_out_in_one_burst_in_chain_order():
+    hub = InMemoryHub()
+    group, bursts = relay_chain(hub)
+    order: list[str] = []
+    out = Observer(hub, "X3")
+    for v in ("X1", "X2", "X3"):
+        out.t.subscribe(keys.var_key(COMMUNITY, v), lambda k, p, s=None: order.append(k))
+    th = run_in_thread(group)
+    try:
+        out.put("X0", 1.0)
+        wait_for(lambda: out.got, what="X3")
+    finally:
+        group.stop()
+        th.join(5)
+    # all three outputs were computed in one pass, before any left the process,
+    # and the bus saw them in the chain's order
+    assert bursts == [["r0", "r1", "r2"]]
+    assert [k.rsplit("/", 1)[-1] for k in order] == ["X1", "X2", "X3"]
+
+
+def test_a_failing_member_stops_the_group_with_its_code():
+    class Broken(App):
+        NAME = "broken"
+
+        def on_startup(self, config):
+            raise RuntimeError("no hardware")
+    hub = InMemoryHub()
+    good = AppRuntime(Relay, transport=None, community=COMMUNITY, instance="good")
+    bad = AppRuntime(Broken, transport=None, community=COMMUNITY, instance="bad")
+    group = AppGroup([good, bad], name="pair")
+    cbus = ContainerBus(hub.transport(remote_only=True))
+    for rt in (good, bad):
+        rt.transport = cbus.transport()
+    group.flush = cbus.flush
+    th = threading.Thread(target=group.run, daemon=True)
+    th.start()
+    th.join(5)
+    assert not th.is_alive()
+    assert group.exit_code == 1
+    assert "on_startup failed: no hardware" in bad.exit_reason
+    assert good.stopping      # stopped with it
+
+
+def test_a_group_cannot_mix_lockstep_and_free_running_apps():
+    mission = load_mission(ROOT / "missions" / "pulley.yaml", app_lookup=app_class)
+    locked = AppRuntime(app_class("plant"), transport=None, community="pulley",
+                        instance="plant", lockstep=mission.lockstep("plant"))
+    free = AppRuntime(Relay, transport=None, community="pulley")
+    with pytest.raises(ArgumentError, match=r"lockstep apps cannot share a thread.*relay"):
+        AppGroup([locked, free])
+    with pytest.raises(ArgumentError, match="at least one app"):
+        AppGroup([])
+
+
+def test_share_after_start_is_refused():
+    rt = AppRuntime(Relay, transport=InMemoryHub().transport(), community=COMMUNITY)
+    rt.start()
+    with pytest.raises(UvmsError, match="share"):
+        AppGroup([rt])
+    rt.close()
+
+
+@pytest.mark.slow
+def test_pulley_in_two_lockstep_groups_equals_in_process():
+    """world (plant, pose_source) and control (the rest) on two threads, as
+    missions/pulley_composed.yaml runs them: the same step results."""
+    mission = load_mission(ROOT / "missions" / "pulley_composed.yaml", app_lookup=app_class)
+    reference = run_in_process(mission, app_lookup=app_class)
+    hub = InMemoryHub()
+    truth: list = []
+    done = threading.Event()
+    tap = hub.transport()
+    tap.subscribe(keys.var_key("pulley", "NAV_TRUTH"),
+                  lambda k, p, s=None: truth.append(messages.to_builtins(
+                      messages.decode(p).value)))
+    tap.subscribe(keys.var_key("pulley", "MISSION_COMPLETE"), lambda k, p, s=None: done.set())
+    groups = []
+    for cname, specs in mission.containers().items():
+        runtimes = [AppRuntime(app_class(s.app), transport=None, community="pulley",
+                               instance=s.name, clock=LockstepClock(0.0), config=s.config,
+                               remap=s.remap, seed=mission.settings["seed"],
+                               lockstep=mission.lockstep(s.name)) for s in specs]
+        group = AppGroup(runtimes, name=cname)
+        cbus = ContainerBus(hub.transport(remote_only=True))
+        for rt in runtimes:
+            rt.transport = cbus.transport()
+        group.flush = cbus.flush
+        groups.append(group)
+    threads = [threading.Thread(target=g.run, daemon=True) for g in groups]
+    for th in threads:
+        th.start()
+    try:
+        assert done.wait(120), "MISSION_COMPLETE"
+    finally:
+        for g in groups:
+            g.stop()
+        for th in threads:
+            th.join(10)
+    expected = [r[2] for r in reference.typed_records if r[0] == "NAV_TRUTH"]
+    n = min(len(expected), len(truth)) - 5      # the stop may cut the last steps
+    assert n > 1700
+    assert truth[:n] == expected[:n]
