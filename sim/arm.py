@@ -140,7 +140,7 @@ class Arm:
         if not (isinstance(dt, (int, float)) and dt > 0.0 and math.isfinite(dt)):
             raise ArgumentError(f"dt: must be a positive finite number, got {dt!r}")
         lim = p.rate_max
-        cmd = tuple(lim if c > lim else -lim if c < -lim else c for c in cmd)
+        cmd = tuple([lim if c > lim else -lim if c < -lim else c for c in cmd])
         pending = state.pending + ((state.t + p.delay, cmd),)
         t, t_end = state.t, state.t + dt
         q, qd, target = list(state.q), list(state.qd), state.target

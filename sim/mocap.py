@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from uvms_common.errors import ArgumentError
-from uvms_common.transforms import wrap_angle
+from uvms_common.transforms import wrap_float
 from uvms_common.validate import as_array
 
 # Sample slots closer than this to a call time are due (s).
@@ -147,10 +147,11 @@ def _take_slot(state: SourceState, t: float, t0: float, rate: float) -> int | No
 
 def _deliver(pending: tuple, t: float) -> tuple[tuple, tuple]:
     """Split ``pending`` into (still pending, delivered samples) at ``t``."""
-    ready = tuple(s for due, s in pending if due <= t + _TIME_EPS)
+    limit = t + _TIME_EPS
+    ready = tuple([s for due, s in pending if due <= limit])
     if not ready:
         return pending, ()
-    return tuple(p for p in pending if p[0] > t + _TIME_EPS), ready
+    return tuple([p for p in pending if p[0] > limit]), ready
 
 
 class PoseSource:
@@ -202,7 +203,7 @@ class PoseSource:
         if nxt is not None:
             # fixed number of draws per sample: the noise sequence does not
             # depend on which samples are lost
-            u_burst, u_drop, u_out, u_len = rng.random(4)
+            u_burst, u_drop, u_out, u_len = rng.random(4).tolist()
             noise = rng.standard_normal(9)
             lost = True
             if burst_left > 0:
@@ -215,9 +216,13 @@ class PoseSource:
             elif u_drop >= p.dropout_prob:
                 lost = False
             if not lost:
-                meas = eta.copy()
-                meas[:3] += p.sigma_position * noise[:3]
-                meas[3:] = wrap_angle(meas[3:] + p.sigma_angle * noise[3:6])
+                # six values: plain floats, element by element as numpy would
+                x, y, z, phi, theta, psi = eta.tolist()
+                n0, n1, n2, n3, n4, n5 = noise[:6].tolist()
+                sp, sa = p.sigma_position, p.sigma_angle
+                meas = np.array([x + sp * n0, y + sp * n1, z + sp * n2,
+                                 wrap_float(phi + sa * n3), wrap_float(theta + sa * n4),
+                                 wrap_float(psi + sa * n5)])
                 if u_out < p.outlier_prob:
                     d = noise[6:9] / (np.linalg.norm(noise[6:9]) or 1.0)
                     meas[:3] += p.outlier_size * d

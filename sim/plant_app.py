@@ -127,17 +127,15 @@ class Plant(App):
                 self.steps += 1
         self.t_last = now
         st = self.state
-        self.notify("NAV_TRUTH", {"eta": st.eta.tolist(), "nu": st.nu.tolist(), "stamp": now},
-                    "nav_state")
+        x = st.vehicle.tolist()
+        self.notify("NAV_TRUTH", {"eta": x[:6], "nu": x[6:], "stamp": now}, "nav_state")
         self.notify("JOINT_TRUTH", {"position": list(st.arm.q), "velocity": list(st.arm.qd),
                                     "stamp": now}, "joint_state")
         self.enc_state, samples = self.encoder.step(self.enc_state, t=now,
                                                     q=self.world.arm.encoder(st.arm))
         for s in samples:
-            self.notify("JOINT_STATE", {"position": list(map(float, s.q)), "stamp": s.t},
-                        "joint_state")
-        tension = self.world.pulley_force(st, load_on=self.load_on).tension
-        self.notify("PULLEY_TENSION", float(tension))
+            self.notify("JOINT_STATE", {"position": s.q.tolist(), "stamp": s.t}, "joint_state")
+        self.notify("PULLEY_TENSION", float(self.world.pulley_tension(st, load_on=self.load_on)))
 
     def status_extra(self):
         extra = {"steps": self.steps, "load_on": self.load_on}

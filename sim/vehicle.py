@@ -339,6 +339,7 @@ def _make_derivative(p: VehicleParams, surface_z: float | None):
     inv_h = 1.0 / p.height
     mx, my, mz = m * xg, m * yg, m * zg
     ia0, ia1, ia2 = 1.0 / (m + xa), 1.0 / (m + ya), 1.0 / (m + za)
+    ik0, ik1, ik2 = ix + ka, iy + ma, iz + na        # rotational inertia + added mass
     (p00, p01, p02), (p10, p11, p12), (p20, p21, p22) = \
         np.linalg.inv(mass_matrix(p))[3:, 3:].tolist()
 
@@ -372,9 +373,9 @@ def _make_derivative(p: VehicleParams, surface_z: float | None):
         a1x = m * u + mz * q - my * r
         a1y = m * v + mx * r - mz * pp
         a1z = m * w + my * pp - mx * q
-        s2x = my * w - mz * v + (ix + ka) * pp
-        s2y = mz * u - mx * w + (iy + ma) * q
-        s2z = mx * v - my * u + (iz + na) * r
+        s2x = my * w - mz * v + ik0 * pp
+        s2y = mz * u - mx * w + ik1 * q
+        s2z = mx * v - my * u + ik2 * r
         if cur is None:  # still water: v_r = v, the two linear terms merge
             ur, vr, wr = u, v, w
             s1x, s1y, s1z = a1x + xa * u, a1y + ya * v, a1z + za * w

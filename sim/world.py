@@ -175,8 +175,8 @@ class World:
         # thruster lag: F(t) = F_ss + (F0 - F_ss) exp(-t/T), exact for held commands
         f_ss = np.fromiter(map(self._thrust, cmd.tolist()), float, cmd.size)
         f_end = self.thrusters.lag(state.thrust, f_ss, dt)
-        tau_ss = self._matrix @ f_ss
-        tau_tr = self._matrix @ (state.thrust - f_ss)
+        tau_ss = self._matrix.dot(f_ss)      # ndarray.dot: the BLAS call of @, cheaper
+        tau_tr = self._matrix.dot(state.thrust - f_ss)
         if p.tether is not None:
             tau_ss = tau_ss + tether_wrench(state.vehicle, state.current, p.tether)
         x_end = self.vehicle.advance(
@@ -200,3 +200,7 @@ class World:
             return PulleyForce(np.zeros(6), 0.0, 0.0)
         out = self._pulley(state.t, state.vehicle.tolist())
         return PulleyForce(np.array(out[:6]), out[6], out[7])
+
+    def pulley_tension(self, state: WorldState, *, load_on: bool = True) -> float:
+        """Rope tension (N) at ``state``, as :meth:`pulley_force` ``.tension``."""
+        return self._pulley(state.t, state.vehicle.tolist())[6] if load_on else 0.0

@@ -94,14 +94,27 @@ def test_rope_pulls_towards_the_pulley_and_more_when_pulled_away():
     assert away.tension == pytest.approx(p.weight + p.dynamic_friction, abs=1e-6)
 
 
+def _coast(world: World, steps: int, load_on: bool):
+    """The world's state after ``steps`` steps with no thrust and still joints."""
+    state = world.initial_state()
+    for _ in range(steps):
+        state = world.step(state, thruster_commands=np.zeros(6), joint_rates=np.zeros(3),
+                           load_on=load_on, dt=DT)
+    return state
+
+
 def test_load_off_leaves_the_vehicle_at_rest():
     world = World()
-    state = world.initial_state()
-    for _ in range(100):
-        state = world.step(state, thruster_commands=np.zeros(6), joint_rates=np.zeros(3),
-                           load_on=False, dt=DT)
+    state = _coast(world, 100, load_on=False)
     assert np.max(np.abs(state.vehicle - world.initial_state().vehicle)) < 1e-12
     assert world.pulley_force(state, load_on=False).tension == 0.0
+    assert world.pulley_tension(state, load_on=False) == 0.0
+
+
+def test_pulley_tension_is_that_of_the_pulley_force():
+    world = World()
+    state = _coast(world, 20, load_on=True)
+    assert world.pulley_tension(state) == world.pulley_force(state).tension > 0.0
 
 
 def test_current_is_a_stationary_gauss_markov_process():

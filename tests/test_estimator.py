@@ -125,6 +125,18 @@ def test_20_cm_outlier_is_rejected():
     np.testing.assert_allclose(with_outlier.eta[:3], clean.eta[:3], atol=1e-3)
 
 
+def test_a_rejected_sample_leaves_the_prediction():
+    est = PoseEstimator()
+    for k in range(50):
+        est.update(k * BUS_DT, sinusoid(k * BUS_DT)[0])
+    predicted = est.estimate(50 * BUS_DT)
+    z = sinusoid(50 * BUS_DT)[0] + [0.2, 0.0, 0.0, 0, 0, 0]
+    assert est.update(50 * BUS_DT, z) is False
+    after = est.estimate(50 * BUS_DT)
+    np.testing.assert_array_equal(after.eta[:3], predicted.eta[:3])
+    np.testing.assert_array_equal(after.covariance, predicted.covariance)
+
+
 def test_persistent_jump_reinitialises_the_filter():
     p = EstimatorParams(max_rejections=5)
     est = PoseEstimator(p)

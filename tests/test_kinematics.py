@@ -7,7 +7,8 @@ import pytest
 
 from uvms_common.errors import ArgumentError, NonFiniteError, ShapeError
 from uvms_common.kinematics import N_ZETA, SeaArm, SeaArmParams, j2, sigma2
-from uvms_common.transforms import j_r, rot_zyx
+from uvms_common.transforms import j_r, rot_zyx, rot_zyx_rows, wrap_angle, wrap_float
+from uvms_common.validate import as_float
 
 PI = math.pi
 # Forearm (frame 5 -> end-effector) at q3 = 0 has components 157.1 mm (= 139.6 +
@@ -256,3 +257,16 @@ def test_bad_eta_is_named(arm, bad, exc):
 def test_bad_configuration_is_named(kw, exc, name):
     with pytest.raises(exc, match=name):
         SeaArm(**kw)
+
+
+def test_float_helpers_equal_their_numpy_forms():
+    rng = np.random.default_rng(0)
+    angles = np.concatenate([rng.uniform(-20, 20, 200), np.arange(-4, 5) * math.pi, [0.0, -0.0]])
+    np.testing.assert_array_equal([wrap_float(a) for a in angles.tolist()], wrap_angle(angles))
+    for phi, theta, psi in rng.uniform(-3, 3, (20, 3)):
+        np.testing.assert_array_equal(np.array(rot_zyx_rows(phi, theta, psi)),
+                                      rot_zyx(phi, theta, psi))
+    assert as_float("dt", 0.02) == 0.02 and as_float("dt", np.float32(0.5)) == 0.5
+    for bad, exc in ((math.nan, NonFiniteError), (math.inf, NonFiniteError), ([1.0], ShapeError)):
+        with pytest.raises(exc, match="dt"):
+            as_float("dt", bad)

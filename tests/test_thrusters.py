@@ -10,7 +10,7 @@ from scipy.integrate import solve_ivp
 
 from sim.thrusters import ThrusterParams, Thrusters
 from sim.world import World, WorldParams
-from uvms_common.allocation import T200, command_from_pwm, pwm_from_command
+from uvms_common.allocation import T200, T200Curve, command_from_pwm, pwm_from_command
 from uvms_common.errors import ArgumentError, NonFiniteError, ShapeError
 
 # Blue Robotics measured figures (shared/reference/bluerov2.md)
@@ -58,6 +58,18 @@ def test_inverse_curve_round_trips(voltage):
     np.testing.assert_allclose(T200.command(T200.thrust(c, voltage), voltage), c)
     # beyond reach: full command
     np.testing.assert_array_equal(T200.command([500.0, -500.0], voltage), [1.0, -1.0])
+
+
+@pytest.mark.parametrize("exponent", [2.0, 3.0])
+@pytest.mark.parametrize("compensation", [True, False])
+def test_scalar_inverse_curve_equals_the_array_one(exponent, compensation):
+    curve = T200Curve(exponent=exponent)
+    forces = np.concatenate([np.linspace(-45.0, 45.0, 301), [0.0, -0.0, 1e-300, -1e-300]])
+    want = curve.command(forces, 15.0, deadband_compensation=compensation)
+    fn = curve.command_function(15.0, deadband_compensation=compensation)
+    got = np.array([fn(f) for f in forces.tolist()])
+    np.testing.assert_array_equal(got, want)                 # bit for bit
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(want))
 
 
 def test_pwm_helpers():

@@ -279,6 +279,28 @@ class T200Curve:
         f = self.thrust_function(voltage)
         return np.fromiter(map(f, c.ravel().tolist()), float, c.size).reshape(c.shape)
 
+    def command_function(self, voltage: float = NOMINAL_VOLTAGE, *,
+                         deadband_compensation: bool = True):
+        """:meth:`command` at one voltage as a scalar function ``F -> c`` (floats).
+
+        Same results as :meth:`command`, without numpy's per-call overhead
+        (the allocator calls it per thruster and step).
+        """
+        lim = self.limits(voltage)
+        fwd, rev, db = lim.forward, lim.reverse, lim.deadband
+        inv_exp = 1.0 / self.exponent
+        # numpy's ``array ** 0.5`` is a square root; other exponents go through it
+        root = math.sqrt if inv_exp == 0.5 else (lambda r: float(np.asarray(r) ** inv_exp))
+
+        def c(f: float) -> float:
+            ratio = f / fwd if f >= 0.0 else -f / rev
+            mag = root(1.0 if ratio > 1.0 else 0.0 if ratio < 0.0 else ratio)
+            if deadband_compensation:
+                mag = db + (1.0 - db) * mag if f != 0.0 else 0.0
+            return (1.0 if f > 0.0 else -1.0 if f < 0.0 else 0.0) * mag   # np.sign(f) * mag
+
+        return c
+
     def command(self, force, voltage: float = NOMINAL_VOLTAGE, *,
                 deadband_compensation: bool = True) -> np.ndarray:
         """Normalised command that yields ``force`` (N): the inverse curve.
@@ -397,6 +419,18 @@ class Allocator:
         self.deadband_compensation = deadband_compensation
         self.matrix = configuration_matrix(self.layout)
         self.pinv = np.linalg.pinv(self.matrix)
+        self._at = None     # (curve, compensation, voltage, limits, inverse curve) last used
+
+    def _curve_at(self, voltage):
+        """Limits and scalar inverse curve at ``voltage``, rebuilt when an input changed."""
+        at = self._at
+        if (at is None or at[0] is not self.curve or at[1] != self.deadband_compensation
+                or at[2] != voltage):
+            at = self._at = (self.curve, self.deadband_compensation, voltage,
+                             self.curve.limits(voltage),
+                             self.curve.command_function(
+                                 voltage, deadband_compensation=self.deadband_compensation))
+        return at[3], at[4]
 
     def allocate(self, tau, *, voltage: float = NOMINAL_VOLTAGE) -> Allocation:
         """Thruster forces and commands for a generalised force.
@@ -409,16 +443,15 @@ class Allocator:
             Supply voltage (V), for the thrust limits and the inverse curve.
         """
         tau = as_array("tau", tau, (6,))
-        forces = self.pinv @ tau
-        lim = self.curve.limits(voltage)
-        cap = np.where(forces >= 0.0, lim.forward, lim.reverse)
-        worst = float(np.max(np.abs(forces) / cap))
+        forces = self.pinv.dot(tau)                  # ndarray.dot: @'s BLAS call, cheaper
+        lim, command = self._curve_at(voltage)
+        fwd, rev = lim.forward, lim.reverse
+        worst = max(abs(f) / (fwd if f >= 0.0 else rev) for f in forces.tolist())
         scale = 1.0 / worst if worst > 1.0 else 1.0
         forces = forces * scale
-        commands = self.curve.command(
-            forces, voltage, deadband_compensation=self.deadband_compensation)
+        commands = np.array([command(f) for f in forces.tolist()])
         return Allocation(forces=forces, commands=commands,
-                          tau=self.matrix @ forces, scale=scale,
+                          tau=self.matrix.dot(forces), scale=scale,
                           saturated=scale < 1.0)
 
 

@@ -37,7 +37,7 @@ import numpy as np
 from filterpy.kalman import KalmanFilter
 
 from .errors import ArgumentError, UvmsError
-from .transforms import rot_zyx, wrap_angle
+from .transforms import rot_zyx_rows, wrap_angle, wrap_float
 from .validate import as_array
 
 _DIM_X, _DIM_Z = 8, 4
@@ -224,24 +224,26 @@ class PoseEstimator:
         if t <= self.t:
             self.rejected += 1
             return False
+        kf = self.kf
         f, q = _transition(t - self.t, self.params)
-        self.kf.predict(F=f, Q=q)
+        kf.predict(F=f, Q=q)
         self.t = t
-        x = self.kf.x.reshape(-1)
         # measurement with the heading unwrapped next to the prediction
-        z = np.array([eta[0], eta[1], eta[2], x[3] + wrap_angle(eta[5] - x[3])])
-        y = z - _H @ x
-        s = _H @ self.kf.P @ _H.T + self.kf.R
-        d2 = float(y @ np.linalg.solve(s, y))
+        e0, e1, e2, _, _, e5 = eta.tolist()
+        psi = float(kf.x[3])
+        kf.update(np.array([e0, e1, e2, psi + wrap_float(e5 - psi)]))
+        # gate on the update's own innovation y and S^-1 (S is formed once);
+        # a gated-out sample is undone: back to the prediction
+        d2 = float(kf.y.dot(kf.SI.dot(kf.y)))
         if d2 > self.params.gate_chi2:
+            kf.x, kf.P = kf.x_prior.copy(), kf.P_prior.copy()
             self.rejected += 1
             self._consecutive_rejections += 1
             if self._consecutive_rejections >= self.params.max_rejections:
                 self._initialise(t, eta)
                 return True
             return False
-        self.kf.update(z)
-        self.kf.x[3] = wrap_angle(self.kf.x[3])
+        kf.x[3] = wrap_float(float(kf.x[3]))
         self._accept(t, eta)
         return True
 
@@ -271,17 +273,16 @@ class PoseEstimator:
         cov = self.kf.P
         if dt > 0.0:
             f, q = _transition(dt, self.params)
-            x = f @ x
-            cov = f @ cov @ f.T + q
+            x = f.dot(x)                             # ndarray.dot: @'s BLAS call, cheaper
+            cov = f.dot(cov).dot(f.T) + q
         phi, theta = self.roll_pitch
-        psi = float(wrap_angle(x[3]))
-        eta = np.array([x[0], x[1], x[2], phi, theta, psi])
-        lin = rot_zyx(phi, theta, psi).T @ x[4:7]
-        r = x[7]
-        ang = np.array([-math.sin(theta) * r,
-                        math.cos(theta) * math.sin(phi) * r,
-                        math.cos(theta) * math.cos(phi) * r])
+        x0, x1, x2, x3, *_, r = x.tolist()
+        psi = wrap_float(x3)
+        lin = np.array(rot_zyx_rows(phi, theta, psi)).T.dot(x[4:7])
         age = float(t) - self.t_accepted
-        return PoseEstimate(t=float(t), eta=eta, nu=np.concatenate([lin, ang]),
+        return PoseEstimate(t=float(t), eta=np.array([x0, x1, x2, phi, theta, psi]),
+                            nu=np.array([*lin.tolist(), -math.sin(theta) * r,
+                                         math.cos(theta) * math.sin(phi) * r,
+                                         math.cos(theta) * math.cos(phi) * r]),
                             covariance=np.array(cov), stale=age > self.params.stale_after,
                             age=age)

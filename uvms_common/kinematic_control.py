@@ -52,7 +52,7 @@ import numpy as np
 
 from .errors import ArgumentError, ShapeError
 from .kinematics import N_JOINTS, N_ZETA, SeaArm, UvmsKinematics
-from .transforms import wrap_angle
+from .transforms import wrap_float
 from .validate import as_array
 
 __all__ = [
@@ -239,26 +239,28 @@ def _wpinv(J: np.ndarray, wn: np.ndarray, dmp: Damping) -> tuple[np.ndarray, np.
     block-diagonal ``[[2x2, 0], [0, 1x1]]`` (task 2, eq 9); ``eigh`` otherwise.
     """
     Jw = J * wn                                      # J W^-1 (columns scaled)
-    M = Jw @ J.T
+    M = Jw.dot(J.T)                                  # ndarray.dot: @'s BLAS call, cheaper
     m = M.shape[0]
-    if m == 2 or (m == 3 and M[0, 2] == 0.0 and M[1, 2] == 0.0):
-        a, b, c = float(M[0, 0]), float(M[0, 1]), float(M[1, 1])
+    rows = M.tolist()
+    if m == 2 or (m == 3 and rows[0][2] == 0.0 and rows[1][2] == 0.0):
+        a, b, c = rows[0][0], rows[0][1], rows[1][1]
         l1, l2 = _eig2(a, b, c)
         ev = [l1, l2]
         if m == 3:
-            ev.append(max(float(M[2, 2]), 0.0))
+            ev.append(max(rows[2][2], 0.0))
             ev.sort(reverse=True)
         lam2 = _damping_sq(math.sqrt(ev[-1]), dmp)
         a, c = a + lam2, c + lam2
         det = a * c - b * b
         if not det > 0.0:                            # M == 0 and no damping: J^+ = 0
             det = math.inf
-        inv = np.zeros((m, m))
-        inv[0, 0], inv[0, 1], inv[1, 0], inv[1, 1] = c / det, -b / det, -b / det, a / det
-        if m == 3:
-            d = float(M[2, 2]) + lam2
-            inv[2, 2] = 1.0 / d if d > 0.0 else 0.0
-        sv = np.sqrt(ev)
+        if m == 2:
+            inv = np.array([[c / det, -b / det], [-b / det, a / det]])
+        else:
+            d = rows[2][2] + lam2
+            inv = np.array([[c / det, -b / det, 0.0], [-b / det, a / det, 0.0],
+                            [0.0, 0.0, 1.0 / d if d > 0.0 else 0.0]])
+        sv = np.array([math.sqrt(e) for e in ev])
     else:
         ev, V = np.linalg.eigh(M)
         ev = np.clip(ev, 0.0, None)
@@ -266,7 +268,7 @@ def _wpinv(J: np.ndarray, wn: np.ndarray, dmp: Damping) -> tuple[np.ndarray, np.
         d = ev + lam2
         inv = (V * np.divide(1.0, d, out=np.zeros_like(d), where=d > 0)) @ V.T
         sv = np.sqrt(ev[::-1])
-    return Jw.T @ inv, sv, lam2
+    return Jw.T.dot(inv), sv, lam2
 
 
 def weighted_pinv(J, w_inv, damping: Damping | None = None) -> PinvResult:
@@ -486,7 +488,8 @@ def _inputs(**named) -> list[np.ndarray]:
     :class:`NonFiniteError` names the offending argument.
     """
     arrs = [as_array(k, v, shape, finite=False) for k, (v, shape) in named.items()]
-    if not np.isfinite(np.concatenate(arrs)).all():
+    # finite sum: all finite (else an overflow, which the check below clears)
+    if not math.isfinite(np.add.reduce(np.concatenate(arrs))):
         for k, (v, shape) in named.items():
             as_array(k, v, shape)
     return arrs
@@ -508,16 +511,17 @@ def _step(scheme: str, arm, q, eta, sigma1_d, sigma2_d, params, zeta):
     kin, J1, J1p, sv1, lam1, J2p, sv2, lam2 = _core(spec, arm, q, eta, params)
     e1 = s1d - kin.sigma1
     e2 = s2d - kin.sigma2
-    e2[2] = wrap_angle(e2[2])
-    v2 = J2p @ (params.K2 @ e2)
-    zeta_r = v2 - J1p @ (J1 @ v2)                          # Z1 J2^+ k2 sigma2~ (eq 13)
+    e2[2] = wrap_float(float(e2[2]))
+    # A.dot(b) rather than A @ b: the same BLAS call with less overhead
+    v2 = J2p.dot(params.K2.dot(e2))
+    zeta_r = v2 - J1p.dot(J1.dot(v2))                      # Z1 J2^+ k2 sigma2~ (eq 13)
     if not spec.feedback:                                  # eq 12
-        zeta_r += J1p @ (params.K1 @ e1)
+        zeta_r += J1p.dot(params.K1.dot(e1))
     else:                                                  # eq 18 via eq 22
         W_v = kin.J_uvms[:2, _VEH] * params.mask_f         # W_e = [0, W_v]
-        zeta_r += J1p @ (params.K1 @ e1 - W_v @ rest[0][_VEH])
+        zeta_r += J1p.dot(params.K1.dot(e1) - W_v.dot(rest[0][_VEH]))
         # S = [[I, C], [0, I]] with C = -G W_v, so S^-1 b = [b_q - C b_nu; b_nu]
-        zeta_r[_ARM] += J1p[_ARM] @ (W_v @ zeta_r[_VEH])
+        zeta_r[_ARM] += J1p[_ARM].dot(W_v.dot(zeta_r[_VEH]))
     diag = KcDiagnostics(scheme, kin.sigma1, e1, kin.sigma2, e2, sv1, sv2, lam1, lam2)
     return zeta_r, diag
 

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .errors import ArgumentError, ShapeError
-from .transforms import euler_rate_matrix, rot_zyx, skew
+from .transforms import rot_zyx, rot_zyx_rows
 from .validate import as_array
 
 __all__ = [
@@ -146,11 +146,6 @@ def _rotz(a: float) -> np.ndarray:
     return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1.0, 0], [0, 0, 0, 1]])
 
 
-# Levi-Civita symbol as a (9, 3) map: cross(z, d)_k = sum_ij eps_kij z_i d_j,
-# row index i * 3 + j.
-_LEVI_CIVITA = np.zeros((9, 3))
-for _k, _i, _j in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
-    _LEVI_CIVITA[_i * 3 + _j, _k], _LEVI_CIVITA[_j * 3 + _i, _k] = 1.0, -1.0
 _SIGMA2 = [0, 1, 5]                                  # [x, y, psi] in eta
 
 
@@ -200,11 +195,13 @@ class UvmsKinematics:
     R_nb: np.ndarray
 
 
-def _j2(R: np.ndarray, phi: float, theta: float) -> np.ndarray:
-    out = np.zeros((3, N_ZETA))
-    out[:2, N_JOINTS:N_JOINTS + 3] = R[:2]
-    out[2, N_JOINTS + 3:] = euler_rate_matrix(phi, theta)[2]
-    return out
+def _j2(rows: list, phi: float, theta: float) -> np.ndarray:
+    """Eq 9 from the rows of ``R_b^n`` (floats): rows 0-1 of ``R``, row 2 of ``T(Theta)``."""
+    cth = math.cos(theta)
+    return np.array([0.0, 0.0, 0.0, *rows[0], 0.0, 0.0, 0.0,
+                     0.0, 0.0, 0.0, *rows[1], 0.0, 0.0, 0.0,
+                     0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                     math.sin(phi) / cth, math.cos(phi) / cth]).reshape(3, N_ZETA)
 
 
 def j2(eta) -> np.ndarray:
@@ -221,7 +218,7 @@ def j2(eta) -> np.ndarray:
         Vehicle pose (m, rad).
     """
     eta = as_array("eta", eta, (6,))
-    return _j2(rot_zyx(eta[3], eta[4], eta[5]), eta[3], eta[4])
+    return _j2(rot_zyx_rows(eta[3], eta[4], eta[5]), eta[3], eta[4])
 
 
 def sigma2(eta) -> np.ndarray:
@@ -290,8 +287,8 @@ class SeaArm:
             raise ShapeError(f"q: expected shape {N_JOINTS} or {N_JOINTS + 1}, got {q.shape}")
         return q
 
-    def _chain(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """End-effector frame (4x4) and the stacked joint frames (n, 4, 4).
+    def _chain(self, q: np.ndarray) -> tuple[np.ndarray, list]:
+        """End-effector frame (4x4) and the list of the n joint frames (4x4 each).
 
         Joint frame ``j`` is taken before its own ``RotZ(q_j)``: same z axis
         and origin, which is all the geometric Jacobian needs.
@@ -301,17 +298,20 @@ class SeaArm:
         T = self._M0
         frames = [T]
         for j in range(len(q)):
-            T = T @ RM[j]
+            T = T.dot(RM[j])                         # ndarray.dot: @'s BLAS call, cheaper
             frames.append(T)
-        return T, np.array(frames[:-1])
+        return T, frames[:-1]
 
     @staticmethod
-    def _linear(T: np.ndarray, F: np.ndarray) -> np.ndarray:
+    def _linear(T: np.ndarray, F: list) -> np.ndarray:
         """Linear rows ``z_i x (p_ee - o_i)`` of the geometric Jacobian (3, n)."""
-        Z = F[:, :3, 2]                              # joint axes (n, 3)
-        D = T[:3, 3] - F[:, :3, 3]                   # joint origin -> end-effector
-        # all n cross products at once: eps_kij z_i d_j as one (n, 9) @ (9, 3)
-        return ((Z[:, :, None] * D[:, None, :]).reshape(-1, 9) @ _LEVI_CIVITA).T
+        px, py, pz = T[:3, 3].tolist()
+        cols = []
+        for Fi in F:                                 # a few 3-vectors: plain floats
+            (zx, ox), (zy, oy), (zz, oz) = Fi[:3, 2:].tolist()   # joint axis, origin
+            dx, dy, dz = px - ox, py - oy, pz - oz   # joint origin -> end-effector
+            cols.append((zy * dz - zz * dy, zz * dx - zx * dz, zx * dy - zy * dx))
+        return np.array(cols).T
 
     def fk(self, q) -> np.ndarray:
         """Forward kinematics: end-effector frame (after Table I row 8) in the arm base frame.
@@ -345,7 +345,7 @@ class SeaArm:
         T, F = self._chain(self._q(q))
         J = np.empty((6, len(F)))
         J[:3] = self._linear(T, F)
-        J[3:] = F[:, :3, 2].T
+        J[3:] = np.array([Fi[:3, 2] for Fi in F]).T
         return J
 
     # --------------------------------------------------------------- system
@@ -354,17 +354,21 @@ class SeaArm:
 
     def _uvms(self, q: np.ndarray, eta: np.ndarray) -> UvmsKinematics:
         T, F = self._chain(q)
-        phi, theta = float(eta[3]), float(eta[4])
-        R = rot_zyx(phi, theta, float(eta[5]))
-        R_n0 = R @ self.R_b0
-        r_ee = R @ (self.r_b0 + self.R_b0 @ T[:3, 3])  # body origin -> ee, in NED
+        x, y, z, phi, theta, psi = eta.tolist()
+        rows = rot_zyx_rows(phi, theta, psi)
+        R = np.array(rows)
+        # A.dot(B) rather than A @ B: the same BLAS call with less overhead
+        R_n0 = R.dot(self.R_b0)
+        r_ee = R.dot(self.r_b0 + self.R_b0.dot(T[:3, 3]))  # body origin -> ee, in NED
+        rx, ry, rz = r_ee.tolist()
         J = np.empty((3, N_ZETA))
-        J[:, :N_JOINTS] = R_n0 @ self._linear(T, F)   # eq 15: J_man in NED
+        J[:, :N_JOINTS] = R_n0.dot(self._linear(T, F))     # eq 15: J_man in NED
         J[:, N_JOINTS:N_JOINTS + 3] = R
-        J[:, N_JOINTS + 3:] = skew(-r_ee) @ R          # -S(R r_b0 + R_0^n eta_0ee) R
-        p_ee = eta[:3] + r_ee
-        return UvmsKinematics(p_ee=p_ee, J_uvms=J, J2=_j2(R, phi, theta),
-                              sigma1=p_ee[:2], sigma2=eta[_SIGMA2], R_nb=R)
+        # -S(R r_b0 + R_0^n eta_0ee) R, with S(-r_ee) written out
+        J[:, N_JOINTS + 3:] = np.array([[0.0, rz, -ry], [-rz, 0.0, rx], [ry, -rx, 0.0]]).dot(R)
+        p_ee = np.array([x + rx, y + ry, z + rz])
+        return UvmsKinematics(p_ee=p_ee, J_uvms=J, J2=_j2(rows, phi, theta),
+                              sigma1=p_ee[:2], sigma2=np.array([x, y, psi]), R_nb=R)
 
     def uvms(self, q, eta) -> UvmsKinematics:
         """End-effector position, ``J_UVMS`` (eq 15), ``J_2`` (eq 9) and both task variables.

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ArgumentError, ShapeError
-from .validate import as_array
+from .validate import as_array, as_float
 
 __all__ = ["SmcParams", "SmcState", "SmcOutput", "smc_step", "SlidingModeController"]
 
@@ -172,9 +172,14 @@ class SmcOutput:
     state: SmcState
 
 
+def _clip(x: np.ndarray, lo, hi) -> np.ndarray:
+    """``np.clip`` for finite bounds ``lo < hi``, as two ufunc calls (cheaper at this size)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def _law(p: SmcParams, e, integral, g):
     s = e + p.lam * integral
-    u = p.k_d * s + g + p.k_s * np.clip(s / p.eps, -1.0, 1.0)
+    u = p.k_d * s + g + p.k_s * _clip(s / p.eps, -1.0, 1.0)
     return s, u
 
 
@@ -201,13 +206,13 @@ def smc_step(*, nu_r, nu, dt: float, state: SmcState, params: SmcParams,
     n = params.n
     nu_r = as_array("nu_r", nu_r, (n,))
     nu = as_array("nu", nu, (n,))
-    dt = float(as_array("dt", dt, ()))
+    dt = as_float("dt", dt)
     if not dt > 0.0:
         raise ArgumentError(f"dt: must be > 0, got {dt}")
     g = 0.0 if g_hat is None else as_array("g_hat", g_hat, (n,))
     integral = as_array("state.integral", state.integral, (n,))
     e = nu_r - nu
-    if params.integrating.any():
+    if any(params.integrating.tolist()):             # cheaper than ndarray.any at this size
         # Conditional integration: freeze an axis whose output is saturated
         # by an error of the same sign; then clamp |Lambda * integral|.
         _, u_old = _law(params, e, integral, g)
@@ -215,7 +220,7 @@ def smc_step(*, nu_r, nu, dt: float, state: SmcState, params: SmcParams,
         integral = np.where(params.integrating & ~push, integral + e * dt, integral)
         integral = np.clip(integral, -params.integral_bound, params.integral_bound)
     s, u = _law(params, e, integral, g)
-    tau = np.clip(u, -params.tau_max, params.tau_max)
+    tau = _clip(u, -params.tau_max, params.tau_max)
     return SmcOutput(tau=tau, tau_newton=tau * params.f_max, s=s,
                      saturated=np.abs(u) > params.tau_max, state=SmcState(integral))
 

@@ -33,14 +33,19 @@ def rot_zyx(phi: float, theta: float, psi: float) -> np.ndarray:
 
     Used in eq. 1 (``J_R``) and in eq. 9 (first two rows form ``J_2``).
     """
+    return np.array(rot_zyx_rows(phi, theta, psi))
+
+
+def rot_zyx_rows(phi: float, theta: float, psi: float) -> list[list[float]]:
+    """The rows of :func:`rot_zyx` as Python floats (for the hot paths)."""
     cphi, sphi = math.cos(phi), math.sin(phi)
     cth, sth = math.cos(theta), math.sin(theta)
     cpsi, spsi = math.cos(psi), math.sin(psi)
-    return np.array([
+    return [
         [cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth],
         [spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi],
         [-sth, cth * sphi, cth * cphi],
-    ])
+    ]
 
 
 def euler_rate_matrix(phi: float, theta: float) -> np.ndarray:
@@ -70,3 +75,11 @@ def j_r(eta) -> np.ndarray:
 def wrap_angle(a):
     """Wrap an angle (rad) or array of angles to ``[-pi, pi)``."""
     return (np.asarray(a) + np.pi) % (2.0 * np.pi) - np.pi
+
+
+_TWO_PI = 2.0 * math.pi
+
+
+def wrap_float(a: float) -> float:
+    """:func:`wrap_angle` of one Python float (same result, without numpy)."""
+    return (a + math.pi) % _TWO_PI - math.pi

@@ -50,7 +50,16 @@ def as_array(name: str, value, shape: tuple[int | None, ...] | None = None,
             want = "x".join("n" if s is None else str(s) for s in shape) or "scalar"
             raise ShapeError(f"{name}: expected shape {want}, got {arr.shape}")
     # The sum is finite only if every element is (or it overflowed: then
-    # look at each one).
-    if finite and not math.isfinite(arr.sum()) and not np.isfinite(arr).all():
-        raise NonFiniteError(f"{name}: holds NaN or inf")
+    # look at each one).  A short vector is summed in Python: cheaper.
+    if finite:
+        total = sum(arr.tolist()) if arr.ndim == 1 and arr.size <= 16 else arr.sum()
+        if not math.isfinite(total) and not np.isfinite(arr).all():
+            raise NonFiniteError(f"{name}: holds NaN or inf")
     return arr
+
+
+def as_float(name: str, value) -> float:
+    """``float(as_array(name, value, ()))``: a finite scalar, fast for a Python float."""
+    if type(value) is float and math.isfinite(value):
+        return value
+    return float(as_array(name, value, ()))

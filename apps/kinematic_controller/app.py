@@ -134,11 +134,11 @@ class KinematicControllerApp(App):
             self._set_vehicle(kin.sigma2)
         if not self.enabled or self.s1d is None or self.s2d is None:
             return
-        zeta = np.concatenate([np.zeros(3), np.asarray(self.nav.nu, dtype=float)])
+        zeta = np.array([0.0, 0.0, 0.0, *self.nav.nu])
         zeta_r, diag = self.ctrl.step(q=self.q, eta=eta, sigma1_d=self.s1d,
                                       sigma2_d=self.s2d, zeta=zeta)
-        self.notify("QDOT_REF", {"data": zeta_r[:3].tolist()}, "vector")
-        u, v, w, p, q, r = zeta_r[3:].tolist()
+        qd1, qd2, qd3, u, v, w, p, q, r = zeta_r.tolist()
+        self.notify("QDOT_REF", {"data": [qd1, qd2, qd3]}, "vector")
         self.notify("NU_REF", {"u": u, "v": v, "w": w, "p": p, "q": q, "r": r}, "twist")
         self.notify("EE_ERROR", {"data": diag.sigma1_err.tolist()}, "vector")
         self.notify("VEHICLE_ERROR", {"data": diag.sigma2_err.tolist()}, "vector")

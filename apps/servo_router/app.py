@@ -49,9 +49,9 @@ class ServoRouter(App):
                 if len(m.value.data) != len(JOINTS):
                     raise ValueError(f"QDOT_REF from {m.source} has {len(m.value.data)} rates, "
                                      f"need {len(JOINTS)}")
-                self.ref, self.ref_t = np.asarray(m.value.data, dtype=float), m.time
+                self.ref, self.ref_t = list(m.value.data), m.time
             else:
-                self.q = np.asarray(m.value.position[:3], dtype=float)
+                self.q = m.value.position[:3]
 
     def iterate(self):
         now = self.now()
@@ -62,12 +62,16 @@ class ServoRouter(App):
             self.stopped = True
             return
         self.stopped = False
-        cmd = np.clip(self.ref, -self.rate_max, self.rate_max)
+        # three joints: plain floats are cheaper than numpy here
+        cmd = [min(max(r, -m), m) for r, m in zip(self.ref, self.rate_max.tolist())]
         if self.q is not None:
-            blocked = ((self.q >= self.q_max) & (cmd > 0)) | ((self.q <= self.q_min) & (cmd < 0))
-            cmd[blocked] = 0.0
-            self.limited += int(blocked.any())
-        for name, c in zip(JOINTS, cmd.tolist()):
+            blocked = False
+            for i, (q, lo, hi) in enumerate(zip(self.q, self.q_min.tolist(), self.q_max.tolist())):
+                if (q >= hi and cmd[i] > 0) or (q <= lo and cmd[i] < 0):
+                    cmd[i] = 0.0
+                    blocked = True
+            self.limited += int(blocked)
+        for name, c in zip(JOINTS, cmd):
             self.notify(name, c)
 
     def status_extra(self):

@@ -63,7 +63,8 @@ class ThrusterAllocator(App):
         a = self.alloc.allocate(self.tau, voltage=self.voltage)
         self.scale = a.scale
         self.saturations += int(a.saturated)
-        self.notify("THRUSTER_CMD", {"command": np.clip(a.commands, -1.0, 1.0).tolist(),
+        self.notify("THRUSTER_CMD", {"command": [min(max(c, -1.0), 1.0)
+                                                 for c in a.commands.tolist()],
                                      "saturated": bool(a.saturated)}, "thruster_cmd")
 
     def status_extra(self):
