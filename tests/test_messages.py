@@ -44,7 +44,11 @@ BAD_VALUES = [
     ("pose", {"x": 1, "y": 2}, "missing required field"),
     ("pose", {"x": 1, "y": 2, "z": 3, "colour": 1}, "unknown field"),
     ("nav_state", {"eta": [0] * 5, "nu": [0] * 6}, "length"),
-    ("nav_state", {"eta": [0] * 6, "nu": [0, 0, 0, 0, 0, math.nan]}, "nu"),
+    ("nav_state", {"eta": [0] * 6, "nu": [0, 0, 0, 0, 0, math.nan]}, r"nu\[5\] is not finite"),
+    ("pose", {"x": math.inf, "y": 0, "z": 0}, r"\$\.x is not finite"),
+    # a struct built in Python is checked when it is published
+    ("pose", messages.Pose(x=0, y=math.nan, z=0), r"\$\.y is not finite"),
+    ("vector", messages.Vector(data=[1.0, -math.inf]), r"data\[1\] is not finite"),
     ("joint_state", {"position": [0, 0], "velocity": [0]}, "velocity has 1"),
     ("thruster_cmd", {"command": [1.5]}, "outside"),
     ("gizmo", 1, "unknown type"),

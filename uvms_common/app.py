@@ -387,10 +387,11 @@ class AppRuntime:
         # An in-process transport may pass checked Message objects, not JSON
         # (decided in start, once the transport is the one that will run).
         self._carries_messages = False
-        self._pub_keys: dict[str, str] = {}
+        self._outputs: dict[str, tuple[str, Callable]] = {}   # var -> (key, publisher)
         self._types: dict[str, str] = {}        # bus key -> type fixed by first write
+        self._keys_seen: dict[str, tuple[str, str | None]] = {}   # see _key_info
         self._last: dict[str, tuple[str, int]] = {}
-        self._seq: dict[str, int] = collections.defaultdict(int)
+        self._seq: dict[str, int] = {}          # bus key -> last sequence number sent
         self.rejections = _Rejections()
         self.config_warnings: list[str] = []
         self.mail_in = self.mail_out = 0
@@ -426,6 +427,7 @@ class AppRuntime:
     def register(self, sub: Sub) -> None:
         """Subscribe to ``sub`` and queue the db's current values for it."""
         self._check_declared(sub.var, publish=False)
+        self._keys_seen.clear()     # names and expected types may change
         target = self._bus_name(sub.var)
         if keys.is_pattern(target):
             keyexpr = keys.pattern_key(self.community, target)
@@ -476,30 +478,38 @@ class AppRuntime:
                 return typ
         return None
 
+    def _key_info(self, key: str) -> tuple[str, str | None]:
+        """``(local name, expected type)`` of a key, cached (raises on a key
+        that is not a uvms variable's)."""
+        info = self._keys_seen.get(key)
+        if info is None:
+            info = self._keys_seen[key] = (self._local_name(key), self._expected_type(key))
+        return info
+
     def _drain(self) -> list[Mail]:
         mail = []
         inbox = self._inbox
         max_bytes = self.config["max_payload"]
+        last_of, types, decode = self._last, self._types, messages.decode
         while inbox:
             key, payload, sender, initial = inbox.popleft()
             try:
-                name = self._local_name(key)
+                name, expected = self._key_info(key)
             except Exception:
                 self.rejections.add(keys.sender_name(sender) or "unknown", key,
                                     "not a uvms variable key")
                 continue
             try:
-                msg = messages.decode(payload, max_bytes=max_bytes)
+                msg = decode(payload, max_bytes=max_bytes)
             except MessageError as exc:
                 self.rejections.add(exc.source or keys.sender_name(sender) or "unknown", name,
                                     exc.reason)
                 continue
             source = msg.source or keys.sender_name(sender) or "unknown"
-            last = self._last.get(key)
+            last = last_of.get(key)
             if last is not None and (initial or last == (source, msg.seq)) and msg.seq:
                 continue  # a value we already delivered (query reply racing live mail)
-            expected = self._expected_type(key)
-            known = self._types.get(key)
+            known = types.get(key)
             if known is not None and msg.type != known:
                 self.rejections.add(source, name, f"type {msg.type}, but {name} is {known} "
                                     "(fixed by its first write)")
@@ -507,35 +517,40 @@ class AppRuntime:
             if expected is not None and msg.type != expected:
                 self.rejections.add(source, name, f"type {msg.type}, expected {expected}")
                 continue
-            self._types.setdefault(key, msg.type)
-            self._last[key] = (source, msg.seq)
+            if known is None:
+                types[key] = msg.type
+            last_of[key] = (source, msg.seq)
             mail.append(Mail(name, msg.type, msg.value, msg.time, source, msg.seq, key, initial))
         self.mail_in += len(mail)
         return mail
 
-    def notify(self, var: str, value: Any, type: str | None = None) -> None:
-        key = self._pub_keys.get(var)
-        if key is None:
-            key = self._pub_keys[var] = keys.var_key(self.community, self._bus_name(var))
+    def _output(self, var: str) -> tuple[str, Callable]:
+        """``(bus key, publisher)`` of a variable the app publishes, made on
+        its first write."""
         if self._declared_subs is not None and var not in self._declared_pubs:
             self._check_declared(var, publish=True)
+        key = keys.var_key(self.community, self._bus_name(var))
+        pub = self._pubs.get(key)
+        if pub is None:
+            pub = self._pubs[key] = self.transport.publisher(key)
+        out = self._outputs[var] = (key, pub)
+        return out
+
+    def notify(self, var: str, value: Any, type: str | None = None) -> None:
+        key, pub = self._outputs.get(var) or self._output(var)
         tname = type or messages.type_of(value)
         value = messages.coerce(tname, value)
         known = self._types.setdefault(key, tname)
         if known != tname:
             raise TypeConflictError(f"cannot publish type {tname}: the variable is {known}",
                                     variable=var, source=self.instance)
-        self._seq[key] += 1
-        seq = self._seq[key]
+        seq = self._seq[key] = self._seq.get(key, 0) + 1
         if self._carries_messages:
             # Checked by coerce as a receiver would check it: skip the JSON.
             payload = messages.Message(tname, value, self.clock.now(), self.instance, seq)
         else:
             payload = messages.encode(tname, value, time=self.clock.now(),
                                       source=self.instance, seq=seq)
-        pub = self._pubs.get(key)
-        if pub is None:
-            pub = self._pubs[key] = self.transport.publisher(key)
         pub(payload)
         self.mail_out += 1
 

@@ -19,7 +19,8 @@ with a reason; nothing malformed reaches an app.
 from __future__ import annotations
 
 import math
-import operator
+import re
+import sys
 from dataclasses import dataclass
 from typing import Annotated, Any, NamedTuple, Union
 
@@ -31,92 +32,58 @@ from .errors import MessageError
 MAX_PAYLOAD_BYTES = 1 << 20
 
 
+#: A finite float: msgspec's bounds reject NaN and inf in C, while decoding
+#: and converting (a NaN fails every comparison), so no Python check runs.
+_FINITE = Annotated[float, msgspec.Meta(ge=-sys.float_info.max, le=sys.float_info.max)]
+#: How msgspec words a bound of _FINITE that failed (see _explain).
+_BOUND_FAILED = re.compile(r"Expected `float` [<>]= -?1\.7976931348623157e\+308 - at `([^`]*)`")
+
+
 def _vec(n_min: int, n_max: int | None = None):
-    return Annotated[list[float], msgspec.Meta(min_length=n_min,
-                                               max_length=n_max if n_max is not None else n_min)]
+    return Annotated[list[_FINITE], msgspec.Meta(min_length=n_min,
+                                                 max_length=n_max if n_max is not None else n_min)]
 
 
-def _check_finite(obj: msgspec.Struct) -> None:
-    # Fast path: the sum of every number is finite only if each one is (or
-    # the sum overflowed, which the field-by-field check below clears).
-    scalars, lists = _number_getters(type(obj))
-    try:
-        total = sum(scalars(obj)) + sum(map(sum, lists(obj)))
-        if total - total == 0.0:
-            return
-    except TypeError:   # not numbers: let the check below name the field
-        pass
-    _check_each_finite(obj)
-
-
-def _tuple_getter(names: list[str]):
-    if not names:
-        return lambda obj: ()
-    get = operator.attrgetter(*names)
-    return (lambda obj: (get(obj),)) if len(names) == 1 else get
-
-
-_GETTERS: dict[type, tuple] = {}
-
-
-def _number_getters(cls: type) -> tuple:
-    """Getters of a struct's scalar and list fields (bools count as numbers)."""
-    getters = _GETTERS.get(cls)
-    if getters is None:
-        hints = msgspec.structs.fields(cls)
-        scalars = [f.name for f in hints if f.type in (float, int, bool)]
-        lists = [f.name for f in hints if f.type not in (float, int, bool)]
-        getters = _GETTERS[cls] = (_tuple_getter(scalars), _tuple_getter(lists))
-    return getters
-
-
-def _check_each_finite(obj: msgspec.Struct) -> None:
-    for field in obj.__struct_fields__:
-        v = getattr(obj, field)
-        if isinstance(v, float):
-            if not math.isfinite(v):
-                raise ValueError(f"field {field!r} is {v}")
-        elif isinstance(v, list):
-            for i, x in enumerate(v):
-                if isinstance(x, float) and not math.isfinite(x):
-                    raise ValueError(f"field {field}[{i}] is {x}")
+def _explain(exc: Exception) -> str:
+    """msgspec's message, with a failed finiteness bound said as such."""
+    text = str(exc)
+    m = _BOUND_FAILED.search(text)
+    return f"{m.group(1)} is not finite (NaN or inf)" if m else text
 
 
 class _Msg(msgspec.Struct, forbid_unknown_fields=True, kw_only=True, frozen=True):
-    """Base of the structured messages: finite floats only; frozen, since one
-    message may be shared by every receiver in one process."""
-
-    def __post_init__(self):
-        _check_finite(self)
+    """Base of the structured messages: finite floats only (checked by
+    msgspec when a message is decoded or converted, see :func:`coerce`);
+    frozen, since one message may be shared by every receiver in one process."""
 
 
 class Pose(_Msg):
     """Vehicle pose in NED: position (m) and ZYX Euler angles (rad)."""
-    x: float
-    y: float
-    z: float
-    roll: float = 0.0
-    pitch: float = 0.0
-    yaw: float = 0.0
+    x: _FINITE
+    y: _FINITE
+    z: _FINITE
+    roll: _FINITE = 0.0
+    pitch: _FINITE = 0.0
+    yaw: _FINITE = 0.0
     #: time the pose was measured (s, bus clock)
-    stamp: float = 0.0
+    stamp: _FINITE = 0.0
 
 
 class Twist(_Msg):
     """Body-frame velocity ``nu = [u, v, w, p, q, r]`` (m/s, rad/s)."""
-    u: float
-    v: float
-    w: float
-    p: float = 0.0
-    q: float = 0.0
-    r: float = 0.0
+    u: _FINITE
+    v: _FINITE
+    w: _FINITE
+    p: _FINITE = 0.0
+    q: _FINITE = 0.0
+    r: _FINITE = 0.0
 
 
 class NavState(_Msg):
     """Estimated pose ``eta`` (NED, m and rad) and body velocity ``nu``."""
     eta: _vec(6)
     nu: _vec(6)
-    stamp: float = 0.0
+    stamp: _FINITE = 0.0
     #: true while the estimate runs on prediction alone (no recent fix)
     stale: bool = False
 
@@ -125,10 +92,9 @@ class JointState(_Msg):
     """Joint angles (rad) and rates (rad/s), one entry per joint."""
     position: _vec(1, 16)
     velocity: _vec(0, 16) = []
-    stamp: float = 0.0
+    stamp: _FINITE = 0.0
 
     def __post_init__(self):
-        super().__post_init__()
         if self.velocity and len(self.velocity) != len(self.position):
             raise ValueError(f"velocity has {len(self.velocity)} entries, position {len(self.position)}")
 
@@ -145,7 +111,6 @@ class ThrusterCmd(_Msg):
     saturated: bool = False
 
     def __post_init__(self):
-        super().__post_init__()
         for i, c in enumerate(self.command):
             if not -1.0 <= c <= 1.0:
                 raise ValueError(f"command[{i}] = {c} outside [-1, 1]")
@@ -298,7 +263,7 @@ def coerce(type_name: str, value: Any) -> Any:
             value = msgspec.structs.asdict(value)
         return msgspec.convert(value, t.py)
     except (msgspec.ValidationError, ValueError, TypeError) as exc:
-        raise MessageError(f"does not fit type {type_name}: {exc}") from None
+        raise MessageError(f"does not fit type {type_name}: {_explain(exc)}") from None
 
 
 def encode(type_name: str, value: Any, *, time: float, source: str, seq: int) -> bytes:
@@ -344,7 +309,7 @@ def decode(payload: "bytes | Message", *, max_bytes: int = MAX_PAYLOAD_BYTES) ->
     try:
         value = dec.decode(env.value)
     except msgspec.DecodeError as exc:
-        raise MessageError(f"value does not fit type {env.type}: {exc}",
+        raise MessageError(f"value does not fit type {env.type}: {_explain(exc)}",
                            source=env.source or None) from None
     if not math.isfinite(env.time):
         raise MessageError("time is not finite", source=env.source or None)
