@@ -148,27 +148,27 @@ def test_share_after_start_is_refused():
     rt.close()
 
 
-@pytest.mark.slow
-def test_pulley_in_two_lockstep_groups_equals_in_process():
-    """world (plant, pose_source) and control (the rest) on two threads, as
-    missions/pulley_composed.yaml runs them: the same step results."""
-    mission = load_mission(ROOT / "missions" / "pulley_composed.yaml", app_lookup=app_class)
-    reference = run_in_process(mission, app_lookup=app_class)
+def run_in_groups(mission, var: str, *, timeout: float = 120.0) -> list:
+    """Run a lockstep mission as launch would, each container a group and
+    every other clocked process a group of its own, each on a thread, over
+    one in-memory bus; returns the values of ``var`` until MISSION_COMPLETE."""
+    community = mission.settings["community"]
     hub = InMemoryHub()
-    truth: list = []
+    values: list = []
     done = threading.Event()
     tap = hub.transport()
-    tap.subscribe(keys.var_key("pulley", "NAV_TRUTH"),
-                  lambda k, p, s=None: truth.append(messages.to_builtins(
-                      messages.decode(p).value)))
-    tap.subscribe(keys.var_key("pulley", "MISSION_COMPLETE"), lambda k, p, s=None: done.set())
+    tap.subscribe(keys.var_key(community, var), lambda k, p, s=None: values.append(
+        messages.to_builtins(messages.decode(p).value)))
+    tap.subscribe(keys.var_key(community, "MISSION_COMPLETE"), lambda k, p, s=None: done.set())
+    members = [c for c in mission.containers().values()] + [
+        [p] for p in mission.processes if p.clocked and not p.container]
     groups = []
-    for cname, specs in mission.containers().items():
-        runtimes = [AppRuntime(app_class(s.app), transport=None, community="pulley",
+    for specs in members:
+        runtimes = [AppRuntime(app_class(s.app), transport=None, community=community,
                                instance=s.name, clock=LockstepClock(0.0), config=s.config,
                                remap=s.remap, seed=mission.settings["seed"],
                                lockstep=mission.lockstep(s.name)) for s in specs]
-        group = AppGroup(runtimes, name=cname)
+        group = AppGroup(runtimes, name=specs[0].container or specs[0].name)
         cbus = ContainerBus(hub.transport(remote_only=True))
         for rt in runtimes:
             rt.transport = cbus.transport()
@@ -178,13 +178,65 @@ def test_pulley_in_two_lockstep_groups_equals_in_process():
     for th in threads:
         th.start()
     try:
-        assert done.wait(120), "MISSION_COMPLETE"
+        assert done.wait(timeout), "MISSION_COMPLETE (a stalled chain never gets there)"
     finally:
         for g in groups:
             g.stop()
         for th in threads:
             th.join(10)
-    expected = [r[2] for r in reference.typed_records if r[0] == "NAV_TRUTH"]
+    assert not any(th.is_alive() for th in threads)
+    return values
+
+
+def reference_values(mission, var: str) -> list:
+    return [r[2] for r in run_in_process(mission, app_lookup=app_class).typed_records
+            if r[0] == var]
+
+
+SPLIT_CHAIN = """\
+mission: split
+global: {community: split, clock: lockstep, logger: false}
+processes:
+  - app: counter
+    name: a
+    container: x
+    config: {app_tick: 50.0}     # one count per step
+  - app: relay
+    name: b
+    remap: {IN: COUNT, OUT: MID}
+    config: {gain: 2.0}
+  - app: relay
+    name: c
+    container: x
+    remap: {IN: MID, OUT: FINAL}
+    config: {offset: 1.0}
+  - app: timer
+    name: t
+    container: x
+    config: {duration: 1.0}
+"""
+
+
+def test_a_container_split_by_another_process_in_the_chain_does_not_stall(tmp_path):
+    # a -> b -> c with a and c in one container and b outside: the
+    # container must send a's step before it waits, in c, for b's
+    path = tmp_path / "split.yaml"
+    path.write_text(SPLIT_CHAIN)
+    mission = load_mission(path, app_lookup=app_class)
+    assert mission.chain_waits()["c"].after == ("b",)
+    got = run_in_groups(mission, "FINAL", timeout=30.0)
+    want = reference_values(mission, "FINAL")
+    assert len(want) >= 45 and got[:len(want)] == want
+    assert want[:3] == [1.0, 3.0, 5.0]          # 2 * COUNT + 1, COUNT = 0, 1, 2
+
+
+@pytest.mark.slow
+def test_pulley_in_two_lockstep_groups_equals_in_process():
+    """world (plant, pose_source) and control (the rest) on two threads, as
+    missions/pulley_composed.yaml runs them: the same step results."""
+    mission = load_mission(ROOT / "missions" / "pulley_composed.yaml", app_lookup=app_class)
+    truth = run_in_groups(mission, "NAV_TRUTH")
+    expected = reference_values(mission, "NAV_TRUTH")
     n = min(len(expected), len(truth)) - 5      # the stop may cut the last steps
     assert n > 1700
     assert truth[:n] == expected[:n]
