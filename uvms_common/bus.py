@@ -298,8 +298,9 @@ class ContainerBus:
     ``remote_only`` Zenoh transport on a shared session: it neither
     delivers the session's own puts back to it nor hands them to Zenoh's
     local routing).  A put is delivered at once, on the publisher's thread,
-    to the matching subscriptions of the container's apps, and queued for
-    the bus; :meth:`flush` sends the queue, in order, when the container is
+    to the matching subscriptions of the container's apps (as the checked
+    Message itself, as on the in-memory bus), and queued for the bus, which
+    gets its JSON; :meth:`flush` sends the queue, in order, when the container is
     about to wait and after each pass over its apps.  One burst costs one
     wake-up of Zenoh's sending thread (~50 us on a 2-core VM) where puts
     spread over a pass would each pay it.
@@ -324,7 +325,7 @@ class ContainerBus:
         outbox = self._outbox
         while outbox:
             put, payload = outbox.popleft()
-            put(payload)
+            put(_as_bytes(payload))
 
     def _publisher(self, key: str) -> Callable[[bytes], None]:
         remote = self.base.publisher(key)
@@ -363,6 +364,9 @@ class _LocalSub:
 
 class ContainerTransport:
     """One app's :class:`Transport` in a :class:`ContainerBus`."""
+
+    #: between the container's apps a put may be the Message itself
+    carries_messages = True
 
     def __init__(self, bus: ContainerBus):
         self.bus = bus
