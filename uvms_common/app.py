@@ -856,7 +856,10 @@ class AppRuntime:
         return True
 
     def _publish_marker(self, t: float) -> None:
-        self._marker_pub(messages.encode("double", t, time=t, source=self.instance, seq=0))
+        if self._carries_messages:   # a container's apps: no JSON between them
+            self._marker_pub(messages.Message("double", t, t, self.instance, 0))
+        else:
+            self._marker_pub(messages.encode("double", t, time=t, source=self.instance, seq=0))
 
     def step(self, t: float) -> None:
         """One lockstep step at simulated time ``t`` (s)."""

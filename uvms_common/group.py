@@ -5,9 +5,10 @@ that a mission gives the same ``container:`` name in one process, on one
 thread, in mission order.  Each app keeps its name, parameters, status,
 liveliness token and variables on the bus; what the container saves is the
 hop between processes.  An app's mail to another app of the container is
-delivered inside the process (Zenoh's session-local routing), on the
+delivered inside the process (:class:`uvms_common.bus.ContainerBus`), on the
 publisher's thread, before the next app of the container runs, so a chain
-of apps in one container completes in one pass, without a wake-up per hop.
+of apps in one container completes in one pass, without a wake-up per hop;
+what goes to the bus leaves in one burst (:attr:`AppGroup.flush`).
 
 - Realtime and warp: the container sleeps until the earliest app tick or
   until mail wakes any app, then gives each app one cycle (mail, iterate if
