@@ -58,6 +58,9 @@ class Plant(App):
         Param("tether", bool, False, help="tether drag"),
         Param("max_step", float, 0.1, unit="s",
               help="longest integration step; a longer gap is integrated as this", min=1e-3),
+        Param("thruster_timeout", float, 3.0, unit="s",
+              help="neutral thrusters when no THRUSTER_CMD came for this long, as ArduSub's "
+                   "FS_PILOT_TIMEOUT (0: hold the last command)", min=0.0),
     )
     SUBSCRIBES = (
         Sub("THRUSTER_CMD", "thruster_cmd", "normalised thruster commands"),
@@ -96,6 +99,8 @@ class Plant(App):
             self.state = self.world.initial_state(q0=config["q0"])
             self.rng = rng
         self.thruster_cmd = np.zeros(self.world.thrusters.n)
+        self.thruster_cmd_t: float | None = None     # when the last command came (clock)
+        self.failsafe = False
         self.joint_cmd = np.zeros(3)
         self.load_on = False
         self.t_last = None
@@ -110,14 +115,25 @@ class Plant(App):
                 if cmd.size != self.thruster_cmd.size:
                     raise ValueError(f"THRUSTER_CMD from {m.source} has {cmd.size} commands, "
                                      f"the {self.config['vehicle']} has {self.thruster_cmd.size}")
-                self.thruster_cmd = cmd
+                self.thruster_cmd, self.thruster_cmd_t, self.failsafe = cmd, self.now(), False
             elif m.name.startswith("SERVO_CMD_J"):
                 self.joint_cmd[int(m.name[-1]) - 1] = m.value
             elif m.name == "LOAD_ON":
                 self.load_on = m.value > 0.5
 
+    def _check_failsafe(self, now: float) -> None:
+        """Neutral thrusters once commands stopped for ``thruster_timeout`` s
+        (the autopilot's own failsafe, which no process of ours can skip)."""
+        limit = self.config["thruster_timeout"]
+        if (limit > 0 and not self.failsafe and self.thruster_cmd_t is not None
+                and now - self.thruster_cmd_t > limit):
+            self.failsafe = True
+            self.thruster_cmd = np.zeros_like(self.thruster_cmd)
+            self._rt.log(f"{self.name}: no THRUSTER_CMD for {limit:g} s: thrusters neutral")
+
     def iterate(self):
         now = self.now()
+        self._check_failsafe(now)
         if self.t_last is not None:
             dt = min(now - self.t_last, self.config["max_step"])
             if dt > 0.0:
@@ -138,7 +154,7 @@ class Plant(App):
         self.notify("PULLEY_TENSION", float(self.world.pulley_tension(st, load_on=self.load_on)))
 
     def status_extra(self):
-        extra = {"steps": self.steps, "load_on": self.load_on}
+        extra = {"steps": self.steps, "load_on": self.load_on, "thruster_failsafe": self.failsafe}
         if self.scenario is not None:
             extra["scenario"] = {"offset": self.scenario.offset.tolist(),
                                  "supply_voltage": self.scenario.supply_voltage,

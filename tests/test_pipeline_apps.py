@@ -156,6 +156,29 @@ def test_plant_applies_commands_and_load():
     assert b.last("JOINT_TRUTH").position[0] > 0.1
 
 
+def test_plant_goes_neutral_when_thruster_commands_stop():
+    # as ArduSub's FS_PILOT_TIMEOUT: a dead controller chain (or container)
+    # cannot leave the thrusters running
+    b = Bench("plant", {"vary": False, "thruster_timeout": 0.5})
+    b.put("THRUSTER_CMD", "thruster_cmd", {"command": [0.5] * 6})
+    b.step(10)
+    plant = b.rt.app
+    assert plant.thruster_cmd.tolist() == [0.5] * 6 and not plant.failsafe
+    b.step(30)                                              # 0.8 s after the command
+    assert plant.failsafe and not plant.thruster_cmd.any()
+    assert plant.status_extra()["thruster_failsafe"] is True
+    b.put("THRUSTER_CMD", "thruster_cmd", {"command": [0.1] * 6})
+    b.step()
+    assert not plant.failsafe and plant.thruster_cmd.tolist() == [0.1] * 6
+
+
+def test_plant_holds_commands_without_a_timeout():
+    b = Bench("plant", {"vary": False, "thruster_timeout": 0.0})
+    b.put("THRUSTER_CMD", "thruster_cmd", {"command": [0.5] * 6})
+    b.step(250)                                             # 5 s
+    assert b.rt.app.thruster_cmd.tolist() == [0.5] * 6 and not b.rt.app.failsafe
+
+
 def test_pose_source_and_estimator_chain():
     src = Bench("pose_source", {"dropout_prob": 0.0, "burst_prob": 0.0})
     est = Bench("estimator")
