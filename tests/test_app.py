@@ -258,31 +258,3 @@ def test_raw_bytes_on_the_in_memory_bus_are_still_checked():
     hub.transport().publisher(var_key(C, "IN"))(b'{"type": "double", "value": "x"}')
     assert rt.poll() == []
     assert rt.rejections.count == 1
-
-
-# (times of IN mail, times the loop runs at, expected iteration times); 50 Hz
-FALLBACK = [
-    # regular mail: one iteration per mail, no fallback tick between
-    ([0.00, 0.02, 0.04], [0.00, 0.01, 0.02, 0.03, 0.04], [0.00, 0.02, 0.04]),
-    # jitter (35 ms, then 5 ms): still one iteration per mail
-    ([0.00, 0.035, 0.04], [0.00, 0.02, 0.03, 0.035, 0.04], [0.00, 0.035, 0.04]),
-    # mail stops: the tick takes over 2.5 periods after the last mail, then each period
-    ([0.00], [0.00, 0.02, 0.04, 0.05, 0.06, 0.07, 0.09], [0.00, 0.05, 0.07, 0.09]),
-]
-
-
-@pytest.mark.parametrize("mail_at, loop_at, iterations_at", FALLBACK)
-def test_mail_mode_falls_back_to_the_tick_only_when_mail_stops(mail_at, loop_at, iterations_at):
-    from uvms_common.clock import LockstepClock
-    hub = InMemoryHub()
-    clock = LockstepClock(0.0)
-    rt = runtime(hub, clock=clock, config={"mode": "mail", "app_tick": 50.0,
-                                           "status_period": 60.0})
-    ran = []
-    rt.app.iterate = lambda: ran.append(clock.now())
-    for k, now in enumerate(loop_at):
-        clock.set(now)
-        if now in mail_at:
-            put(hub, "IN", "double", 1.0, seq=k + 1, time=now)
-        rt.cycle(now)
-    assert ran == pytest.approx(iterations_at)

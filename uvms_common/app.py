@@ -148,7 +148,7 @@ class Mail(NamedTuple):
 COMMON_PARAMS: tuple[Param, ...] = (
     Param("app_tick", float, 10.0, unit="Hz", help="iterate rate (AppTick)", min=0.1, max=200.0),
     Param("mode", str, "tick", help="tick: iterate at app_tick; mail: iterate when a wake "
-          "variable arrives, else at app_tick (from 2.5 periods after the last mail)",
+          "variable arrives, else at app_tick (from 1.5 periods after the last mail)",
           choices=("tick", "mail")),
     Param("status_period", float, 1.0, unit="s", help="period of <APP>_STATUS", min=0.05, max=60.0),
     Param("max_payload", int, messages.MAX_PAYLOAD_BYTES, unit="B",
@@ -689,13 +689,11 @@ class AppRuntime:
         if now + 1e-9 >= self._next_tick or woke:
             self.tick()
             if woke:
-                # In mail mode the tick is a fallback for when mail stops: two
+                # In mail mode the tick is a fallback for when mail stops: one
                 # and a half periods after the last mail, then every period.
-                # It runs through gaps (a stale input is seen in time) without
-                # racing mail that arrives late: a mail stream with jitter or
-                # one lost sample gets exactly one iteration per mail, so the
-                # achieved rate is the mail's.
-                self._next_tick = now + 2.5 * self._period
+                # It keeps the nominal rate through gaps without racing mail
+                # that arrives a little late.
+                self._next_tick = now + 1.5 * self._period
             else:
                 self._next_tick += self._period
                 if self._next_tick < now:        # fell behind: skip, never burst
