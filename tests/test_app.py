@@ -258,3 +258,31 @@ def test_raw_bytes_on_the_in_memory_bus_are_still_checked():
     hub.transport().publisher(var_key(C, "IN"))(b'{"type": "double", "value": "x"}')
     assert rt.poll() == []
     assert rt.rejections.count == 1
+
+
+# (times of IN mail, times the loop runs at, expected iteration times); 50 Hz
+FALLBACK = [
+    # regular mail: one iteration per mail, no tick between
+    ([0.00, 0.02, 0.04], [0.00, 0.01, 0.02, 0.03, 0.04], [0.00, 0.02, 0.04]),
+    # one lost sample: the tick fills in 1.5 periods after the last mail
+    ([0.00, 0.04], [0.00, 0.01, 0.02, 0.03, 0.04], [0.00, 0.03, 0.04]),
+    # mail stops: the tick takes over, then runs every period
+    ([0.00], [0.00, 0.02, 0.03, 0.04, 0.05, 0.07], [0.00, 0.03, 0.05, 0.07]),
+]
+
+
+@pytest.mark.parametrize("mail_at, loop_at, iterations_at", FALLBACK)
+def test_mail_mode_falls_back_to_the_tick_when_mail_stops(mail_at, loop_at, iterations_at):
+    from uvms_common.clock import LockstepClock
+    hub = InMemoryHub()
+    clock = LockstepClock(0.0)
+    rt = runtime(hub, clock=clock, config={"mode": "mail", "app_tick": 50.0,
+                                           "status_period": 60.0})
+    ran = []
+    rt.app.iterate = lambda: ran.append(clock.now())
+    for k, now in enumerate(loop_at):
+        clock.set(now)
+        if now in mail_at:
+            put(hub, "IN", "double", 1.0, seq=k + 1, time=now)
+        rt.cycle(now)
+    assert ran == pytest.approx(iterations_at)
