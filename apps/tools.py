@@ -187,16 +187,17 @@ def ps(transport, community: str, out: TextIO = sys.stdout) -> int:
     """List live apps with their tick rate and status."""
     names = sorted(k.rsplit("/", 1)[-1] for k in transport.tokens(keys.live_key(community, "*")))
     statuses = {r.variable: r.value for r in snapshot(transport, community, ["*_STATUS"]).values()}
-    header = ("APP", "KIND", "TICK", "MAIL IN/OUT", "REJECTED", "ERRORS", "LAST ERROR")
+    header = ("APP", "KIND", "PROCESS", "TICK", "MAIL IN/OUT", "REJECTED", "ERRORS", "LAST ERROR")
     body = []
     for name in names:
         st = statuses.get(f"{name.upper()}_STATUS")
         if isinstance(st, messages.Status):
-            body.append((name, st.kind, f"{st.tick_hz:.1f}/{st.app_tick:g} Hz",
+            process = f"{st.container} (pid {st.pid})" if st.container else f"pid {st.pid}"
+            body.append((name, st.kind, process, f"{st.tick_hz:.1f}/{st.app_tick:g} Hz",
                          f"{st.mail_in}/{st.mail_out}", str(st.rejected), str(st.errors),
                          st.last_error[:50]))
         else:
-            body.append((name, "?", "-", "-", "-", "-", "(no status yet)"))
+            body.append((name, "?", "-", "-", "-", "-", "-", "(no status yet)"))
     widths = [max(len(h), *(len(b[i]) for b in body)) if body else len(h)
               for i, h in enumerate(header)]
     out.write("  ".join(h.ljust(w) for h, w in zip(header, widths)).rstrip() + "\n")

@@ -292,6 +292,7 @@ def test_live_scope_refreshes_and_ps_lists_apps(launched, procs, port, tmp_path)
             else None
     rows = wait_for(ps_rows, 20, what="ps to list every app with its status")
     assert " Hz" in rows["relay"] and "relay" in rows["relay"]
+    assert f"pid {pids_with(str(path), '--name relay')[0]}" in rows["relay"]   # its own process
 
 
 def test_warp_clock_mission_runs_on_warped_time(procs, tmp_path, port):
@@ -348,7 +349,9 @@ def test_a_container_runs_its_apps_in_one_process_on_the_bus(launched, procs, po
     # each app is on the bus under its own name, with its own status
     r = procs.run("ps", "--port", str(port), "--community", "box")
     assert r.returncode == 0, r.stderr
-    assert "first" in r.stdout and "second" in r.stdout
+    rows = {ln.split()[0]: ln for ln in r.stdout.splitlines()[1:]}
+    pid = pids_with("container", "box", str(path))[0]
+    assert f"box (pid {pid})" in rows["first"] and f"box (pid {pid})" in rows["second"]
     assert client.value("MID").value == 3.0 and client.value("MID").seq == 1
     # the container is one process for launch: its death ends the mission, named
     os.kill(pids_with("container", "box", str(path))[0], signal.SIGKILL)

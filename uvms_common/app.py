@@ -32,6 +32,7 @@ import collections
 import dataclasses
 import functools
 import math
+import os
 import sys
 import threading
 import time
@@ -362,6 +363,7 @@ class AppRuntime:
         self._wake = Waker()
         self._stop = threading.Event()
         self._shared = False    # wakes and stops with other runtimes (share)
+        self.container = ""     # the container running it (share), "" if none
         self.exit_code = 0
         self.exit_reason = ""
         self._signal_stop: tuple[int, str] | None = None
@@ -661,7 +663,8 @@ class AppRuntime:
             rejected=self.rejections.count, rejections=self.rejections.by_source,
             config_warnings=list(self.config_warnings), last_error=self.last_error,
             errors=self.errors, params=dict(self.config),
-            extra=self.app.status_extra() if self.app else {})
+            extra=self.app.status_extra() if self.app else {},
+            pid=os.getpid(), container=self.container)
 
     def _publish_status(self) -> None:
         self.notify(self.status_var, self.status(), "status")
@@ -702,18 +705,20 @@ class AppRuntime:
             self._guard("status", self._publish_status)
             self._next_status = now + self.config["status_period"]
 
-    def share(self, waker: Waker, stop: threading.Event) -> None:
+    def share(self, waker: Waker, stop: threading.Event, container: str = "") -> None:
         """Wake and stop together with other runtimes that one thread runs
         (:class:`uvms_common.group.AppGroup`); call before :meth:`start`.
 
         A stop of any of them (its app failed, it lost the db) stops them
         all; ``exit_code`` and ``exit_reason`` stay those of the one that
         stopped.  The transport's own waker (the fast key) is not used: one
-        thread cannot wait in several channels.
+        thread cannot wait in several channels.  ``container`` names the
+        group in the status report.
         """
         if self.app is not None:
             raise UvmsError(f"{self.instance}: share() after start()")
         self._wake, self._stop, self._shared = waker, stop, True
+        self.container = container
 
     def run(self) -> int:
         """Run until stopped (MOOS's Run loop); returns the exit code."""

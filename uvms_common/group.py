@@ -71,7 +71,7 @@ class AppGroup:
         self.wake = Waker()
         self.stop_event = threading.Event()
         for rt in self.runtimes:
-            rt.share(self.wake, self.stop_event)
+            rt.share(self.wake, self.stop_event, container=name)
 
     @property
     def stopping(self) -> bool:

@@ -138,6 +138,9 @@ class Status(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     errors: int = 0
     params: dict[str, Any] = {}
     extra: dict[str, Any] = {}
+    #: the OS process it runs in, and its container ("": a process of its own)
+    pid: int = 0
+    container: str = ""
 
 
 @dataclass(frozen=True)
