@@ -23,6 +23,7 @@ import os
 import signal
 import sys
 import threading
+import time
 from dataclasses import dataclass, field
 from typing import Sequence
 
@@ -164,6 +165,9 @@ def build_group(container: str, *, mission_file: str, overrides: Sequence[str],
         known = ", ".join(mission.containers()) or "none"
         raise ConfigError(f"no container named {container!r}; containers: {known}",
                           file=str(mission.path))
+    # One clock epoch for all its apps, also when it runs without a launcher
+    # (under warp each app's clock would otherwise start from its own).
+    os.environ.setdefault(ENV_EPOCH, repr(time.time()))
     runtimes, endpoints = [], []
     for spec in members:
         rt, endpoints = build_runtime(spec.app, mission_file=mission_file, instance=spec.name,

@@ -115,15 +115,17 @@ class Plant(App):
                 if cmd.size != self.thruster_cmd.size:
                     raise ValueError(f"THRUSTER_CMD from {m.source} has {cmd.size} commands, "
                                      f"the {self.config['vehicle']} has {self.thruster_cmd.size}")
-                self.thruster_cmd, self.thruster_cmd_t, self.failsafe = cmd, self.now(), False
+                # timed from when it was sent: a command the db replays to a
+                # (re)started plant is as old as it is, not fresh
+                self.thruster_cmd, self.thruster_cmd_t, self.failsafe = cmd, m.time, False
             elif m.name.startswith("SERVO_CMD_J"):
                 self.joint_cmd[int(m.name[-1]) - 1] = m.value
             elif m.name == "LOAD_ON":
                 self.load_on = m.value > 0.5
 
     def _check_failsafe(self, now: float) -> None:
-        """Neutral thrusters once commands stopped for ``thruster_timeout`` s
-        (the autopilot's own failsafe, which no process of ours can skip)."""
+        """Neutral thrusters once the last command is ``thruster_timeout`` s
+        old (the autopilot's own failsafe, which no process of ours can skip)."""
         limit = self.config["thruster_timeout"]
         if (limit > 0 and not self.failsafe and self.thruster_cmd_t is not None
                 and now - self.thruster_cmd_t > limit):

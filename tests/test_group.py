@@ -106,6 +106,57 @@ def test_mail_between_members_goes_out_in_one_burst_in_chain_order():
     assert [k.rsplit("/", 1)[-1] for k in order] == ["X1", "X2", "X3"]
 
 
+def in_a_group(hub: InMemoryHub, *runtimes: AppRuntime) -> tuple[AppGroup, threading.Thread]:
+    group = AppGroup(runtimes, name="box")
+    cbus = ContainerBus(hub.transport(remote_only=True))
+    for rt in runtimes:
+        rt.transport = cbus.transport()
+    group.flush = cbus.flush
+    return group, run_in_thread(group)
+
+
+def test_an_app_gets_what_a_container_mate_published_before_it_registered():
+    # the timer publishes MISSION_PHASE in on_startup, before the watch
+    # registers for it: the db has not got it yet, the container hands it over
+    from apps.demo.app import Timer, Watch
+    hub = InMemoryHub()
+    timer = AppRuntime(Timer, transport=None, community=COMMUNITY, config={"duration": 100.0})
+    watch = AppRuntime(Watch, transport=None, community=COMMUNITY,
+                       config={"patterns": ["MISSION_PHASE"]})
+    group, th = in_a_group(hub, timer, watch)
+    try:
+        wait_for(lambda: watch.app.seen.get("MISSION_PHASE") == 1, what="the timer's phase")
+    finally:
+        group.stop()
+        th.join(5)
+
+
+def test_a_value_that_cannot_be_encoded_is_the_app_s_error_not_the_container_s():
+    import numpy as np
+
+    class Odd(Relay):
+        NAME = "odd"
+
+        def status_extra(self):
+            return {"count": np.int64(3)}   # not JSON: msgspec cannot encode numpy ints
+    hub = InMemoryHub()
+    odd = AppRuntime(Odd, transport=None, community=COMMUNITY, instance="odd",
+                     config={"status_period": 0.05})
+    relay = AppRuntime(Relay, transport=None, community=COMMUNITY, instance="fine",
+                       remap={"IN": "X0", "OUT": "X1"})
+    group, th = in_a_group(hub, odd, relay)
+    out = Observer(hub, "X1")
+    try:
+        wait_for(lambda: odd.errors >= 2, what="the bad status reported as the app's error")
+        assert "status" in odd.last_error and th.is_alive()
+        out.put("X0", 2.0)
+        wait_for(lambda: out.got, what="the other app still at work")
+    finally:
+        group.stop()
+        th.join(5)
+    assert relay.errors == 0
+
+
 def test_a_failing_member_stops_the_group_with_its_code():
     class Broken(App):
         NAME = "broken"
@@ -240,3 +291,18 @@ def test_pulley_in_two_lockstep_groups_equals_in_process():
     n = min(len(expected), len(truth)) - 5      # the stop may cut the last steps
     assert n > 1700
     assert truth[:n] == expected[:n]
+
+
+def test_a_container_s_apps_share_one_clock_epoch_under_warp(tmp_path, monkeypatch):
+    from apps.runner import ENV_EPOCH, BusOptions, build_group
+    # (setenv first, so that the epoch build_group sets is undone after the test)
+    monkeypatch.setenv(ENV_EPOCH, "0")
+    monkeypatch.delenv(ENV_EPOCH)
+    path = tmp_path / "warp.yaml"
+    path.write_text("global: {clock: warp, time_warp: 10.0, logger: false}\n"
+                    "processes:\n"
+                    "  - {app: counter, container: box}\n"
+                    "  - {app: relay, container: box}\n")
+    group, _ = build_group("box", mission_file=str(path), overrides=[], opts=BusOptions())
+    a, b = (rt.clock for rt in group.runtimes)
+    assert a.warp == b.warp == 10.0 and a.epoch == b.epoch

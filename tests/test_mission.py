@@ -43,12 +43,16 @@ BAD = [
     ("container named as a process",
      GOOD.replace("  - app: relay\n", "  - app: relay\n    container: counter\n"), 8,
      "processes[0].container", "container 'counter' has the name of a process"),
+    ("container named as the default logger",
+     GOOD.replace("logger: false", "logger: true")
+     .replace("  - app: relay\n", "  - app: relay\n    container: logger\n"), 8,
+     "processes[0].container", "container 'logger' has the name of a process"),
     ("container name", GOOD.replace("  - app: relay\n", "  - app: relay\n    container: a-b\n"),
      8, "processes[0].container", "not a valid name"),
     ("respawn in a container",
      GOOD.replace("  - app: counter\n", "  - app: counter\n    container: box\n"
                   "    respawn: true\n"), 13, "processes[1].respawn",
-     "respawn applies to the container"),
+     "is never restarted, so its apps cannot respawn"),
     ("clocked and unclocked in one lockstep container",
      GOOD.replace("logger: false", "logger: false\n  clock: lockstep")
      .replace("  - app: relay\n", "  - app: relay\n    container: box\n")

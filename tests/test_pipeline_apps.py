@@ -172,6 +172,17 @@ def test_plant_goes_neutral_when_thruster_commands_stop():
     assert not plant.failsafe and plant.thruster_cmd.tolist() == [0.1] * 6
 
 
+def test_plant_does_not_take_an_old_command_for_a_fresh_one():
+    # what the db replays to a (re)started plant is as old as it was sent
+    b = Bench("plant", {"vary": False, "thruster_timeout": 0.5})
+    b.step(50)                                              # t = 1 s
+    payload = messages.encode("thruster_cmd", messages.coerce("thruster_cmd",
+                              {"command": [0.5] * 6}), time=b.t - 0.8, source="old", seq=1)
+    b.hub.transport().publisher(var_key(C, "THRUSTER_CMD"))(payload)
+    b.step()
+    assert b.rt.app.failsafe and not b.rt.app.thruster_cmd.any()
+
+
 def test_plant_holds_commands_without_a_timeout():
     b = Bench("plant", {"vary": False, "thruster_timeout": 0.0})
     b.put("THRUSTER_CMD", "thruster_cmd", {"command": [0.5] * 6})

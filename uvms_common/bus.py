@@ -316,6 +316,8 @@ class ContainerBus:
         self._subs: list[_LocalSub] = []
         self._routes: dict[str, list[_LocalSub]] = {}
         self._outbox: collections.deque = collections.deque()
+        #: key -> (the latest put of the container's apps, its JSON), for get
+        self._latest: dict[str, tuple] = {}
 
     def transport(self) -> "ContainerTransport":
         return ContainerTransport(self)
@@ -324,14 +326,20 @@ class ContainerBus:
         """Send what the apps published since the last flush (their thread)."""
         outbox = self._outbox
         while outbox:
-            put, payload = outbox.popleft()
-            put(_as_bytes(payload))
+            put, data = outbox.popleft()
+            put(data)
 
     def _publisher(self, key: str) -> Callable[[bytes], None]:
         remote = self.base.publisher(key)
-        queue, routes = self._outbox.append, self._routes
+        queue, routes, latest = self._outbox.append, self._routes, self._latest
 
         def put(payload):
+            # The JSON first, on the publisher's thread: a value that cannot
+            # be encoded fails in the app's notify (and is reported as its
+            # error), before anyone got it; and what the bus gets is what
+            # the apps got, whatever a receiver does with its mail later.
+            data = _as_bytes(payload)
+            latest[key] = (payload, data)
             subs = routes.get(key)
             if subs is None:
                 subs = routes[key] = [s for s in self._subs if s.matches(key)]
@@ -340,8 +348,26 @@ class ContainerBus:
                     s.cb(key, payload, None)
                 except Exception:   # as on a transport thread: never reach the publisher
                     pass
-            queue((remote, payload))
+            queue((remote, data))
         return put
+
+    def get(self, keyexpr: str, timeout: float) -> list[tuple[str, bytes]]:
+        """Current values: the db's, and the container's own puts, which the
+        db may not have yet (an app registering after a container-mate
+        published, e.g. at startup); the later of the two by envelope time."""
+        from .messages import decode   # messages does not import this module
+        out = dict(self.base.get(keyexpr, timeout=timeout))
+        matches = keyexpr_matcher(keyexpr)
+        for key, (payload, data) in list(self._latest.items()):
+            if not matches(key):
+                continue
+            theirs = out.get(key)
+            try:
+                if theirs is None or decode(payload).time >= decode(theirs).time:
+                    out[key] = data
+            except Exception:   # the db's copy is not ours to judge: ours wins
+                out[key] = data
+        return list(out.items())
 
     def _subscribe(self, keyexpr: str, callback) -> "_LocalSub":
         sub = _LocalSub(self, keyexpr_matcher(keyexpr), callback,
@@ -381,7 +407,7 @@ class ContainerTransport:
         return sub
 
     def get(self, keyexpr: str, timeout: float = 2.0) -> list[tuple[str, bytes]]:
-        return self.bus.base.get(keyexpr, timeout=timeout)
+        return self.bus.get(keyexpr, timeout=timeout)
 
     def token(self, keyexpr: str) -> Handle:
         return self.bus.base.token(keyexpr)

@@ -297,7 +297,6 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
             remap=dict(remap), respawn=spec["respawn"], max_restarts=spec["max_restarts"],
             restart_delay=spec["restart_delay"], required=spec["required"],
             clocked=spec["clocked"], container=spec["container"], app_cls=app_cls))
-    _check_containers(mission, lines)
     if settings["logger"] and not any(p.app == "logger" for p in mission.processes):
         # Started by default, first, so it records every other process.
         logger = app_lookup("logger", file=file, key="global.logger")
@@ -305,6 +304,7 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
             index=-1, app="logger", name="logger",
             config=resolve(logger.param_list(), {}, where="logger"), raw_config={}, remap={},
             respawn=True, max_restarts=3, restart_delay=0.5, required=True, clocked=False))
+    _check_containers(mission, lines)   # after the logger: a container may not take its name
     return mission
 
 
@@ -318,7 +318,7 @@ def _check_containers(mission: Mission, lines: dict[str, int]) -> None:
     for cname, members in mission.containers().items():
         first = members[0]
         where = f"processes[{first.index}].container"
-        if cname in names or cname == "db":
+        if cname in names or cname in ("db", "launch"):
             raise ConfigError(f"container {cname!r} has the name of a process",
                               file=file, line=lines.get(where), key=where)
         try:
@@ -329,9 +329,9 @@ def _check_containers(mission: Mission, lines: dict[str, int]) -> None:
         for p in members:
             where = f"processes[{p.index}]"
             if p.respawn:
-                raise ConfigError(f"process {p.name!r} is in container {cname!r}, which runs "
-                                  "as one process: respawn applies to the container, not to "
-                                  "one of its apps", file=file,
+                raise ConfigError(f"process {p.name!r} is in container {cname!r}: a container "
+                                  "runs as one process and is never restarted, so its apps "
+                                  "cannot respawn", file=file,
                                   line=lines.get(f"{where}.respawn"), key=f"{where}.respawn")
             if lockstep and p.clocked != first.clocked:
                 clocked, free = (first, p) if first.clocked else (p, first)
