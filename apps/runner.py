@@ -32,7 +32,7 @@ from uvms_common.bus import ContainerBus
 from uvms_common.clock import make_clock
 from uvms_common.errors import ArgumentError, ConfigError
 from uvms_common.group import AppGroup
-from uvms_common.mission import GLOBAL_PARAMS, load_mission, parse_override
+from uvms_common.mission import GLOBAL_PARAMS, Mission, load_mission, parse_override
 from uvms_common.params import resolve
 
 from . import bus
@@ -109,12 +109,17 @@ def _watch_parent(runtime: AppRuntime) -> None:
 
 
 def build_runtime(app_name: str, *, mission_file: str | None, instance: str | None,
-                  overrides: Sequence[str], opts: BusOptions) -> tuple[AppRuntime, list[str]]:
-    """Resolve everything an app process needs; raises ConfigError before any I/O."""
+                  overrides: Sequence[str], opts: BusOptions,
+                  mission: Mission | None = None) -> tuple[AppRuntime, list[str]]:
+    """Resolve everything an app process needs; raises ConfigError before any I/O.
+
+    ``mission`` is ``mission_file`` already loaded with ``overrides`` (the
+    apps of a container share one load)."""
     cls = app_class(app_name)
     if mission_file:
-        mission = load_mission(mission_file, overrides=overrides, app_lookup=app_class)
-        settings = mission.settings
+        if mission is None:
+            mission = load_mission(mission_file, overrides=overrides, app_lookup=app_class)
+        settings = dict(mission.settings)
         if app_name == "db":
             spec_config = {"port": settings["port"], "listen": settings["listen"],
                            "connect": settings["connect"]}
@@ -171,7 +176,7 @@ def build_group(container: str, *, mission_file: str, overrides: Sequence[str],
     runtimes, endpoints = [], []
     for spec in members:
         rt, endpoints = build_runtime(spec.app, mission_file=mission_file, instance=spec.name,
-                                      overrides=overrides, opts=opts)
+                                      overrides=overrides, opts=opts, mission=mission)
         runtimes.append(rt)
     try:
         return AppGroup(runtimes, name=container), endpoints
@@ -187,7 +192,8 @@ def run_group(group: AppGroup, endpoints: list[str]) -> int:
     for rt in group.runtimes:
         rt.transport = shared.transport()
     group.flush = shared.flush
-    return _run_signalled(group, group.runtimes[0], session, closing=[shared.base])
+    closing = [rt.transport for rt in group.runtimes] + [shared.base, session]
+    return _run_signalled(group, group.runtimes[0], closing)
 
 
 def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
@@ -199,14 +205,13 @@ def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
     else:
         session = bus.open_session(connect=endpoints)
     runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
-    return _run_signalled(runtime, runtime, session)
+    return _run_signalled(runtime, runtime, [runtime.transport])   # it owns the session
 
 
-def _run_signalled(runner: "AppRuntime | AppGroup", runtime: AppRuntime, session,
-                   closing=()) -> int:
+def _run_signalled(runner: "AppRuntime | AppGroup", runtime: AppRuntime, closing) -> int:
     """Run ``runner`` (an app or a container) until a signal, the loss of
-    the launcher or its own stop; close its transports, ``closing`` and
-    ``session``."""
+    the launcher or its own stop; then close ``closing`` in order (its
+    transports and its session)."""
     tune_process()
 
     def on_signal(signum, frame):
@@ -221,13 +226,11 @@ def _run_signalled(runner: "AppRuntime | AppGroup", runtime: AppRuntime, session
     _watch_parent(runtime)   # a container's apps share one stop
 
     def close():
-        runtimes = runner.runtimes if isinstance(runner, AppGroup) else [runner]
-        for t in [rt.transport for rt in runtimes] + list(closing):
-            t.close()
-        try:
-            session.close()     # once more for a container (its transports do not own it)
-        except Exception:
-            pass
+        for c in closing:
+            try:
+                c.close()
+            except Exception:   # one that fails must not keep the rest open
+                pass
     try:
         code = runner.run()
     finally:

@@ -454,16 +454,21 @@ class AppRuntime:
             inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
-        if keyexpr == getattr(waker, "keyexpr", None):
-            # The waker's fast key: its samples reach us through the wait itself.
-            waker.route(functools.partial(on_sample, wake=False))
-        else:
-            self._subs.append(self.transport.subscribe(keyexpr, on_sample))
+        self._listen(keyexpr, on_sample)
         try:
             for key, payload in self.transport.get(keyexpr, timeout=2.0):
                 self._inbox.append((key, payload, None, True))
         except Exception as exc:  # the db may not be up yet: live mail still flows
             self.config_warnings.append(f"no current values for {sub.var}: {exc}")
+
+    def _listen(self, keyexpr: str, callback) -> None:
+        """Hand ``keyexpr``'s samples to ``callback(key, payload, sender, wake=)``:
+        the waker's fast key through the wait itself (no wake needed), any
+        other key by a subscription."""
+        if keyexpr == getattr(self._wake, "keyexpr", None):
+            self._wake.route(functools.partial(callback, wake=False))
+        else:
+            self._subs.append(self.transport.subscribe(keyexpr, callback))
 
     def _local_name(self, key: str) -> str:
         name = self._sub_names.get(key)
@@ -529,8 +534,7 @@ class AppRuntime:
     def _output(self, var: str) -> tuple[str, Callable]:
         """``(bus key, publisher)`` of a variable the app publishes, made on
         its first write."""
-        if self._declared_subs is not None and var not in self._declared_pubs:
-            self._check_declared(var, publish=True)
+        self._check_declared(var, publish=True)
         key = keys.var_key(self.community, self._bus_name(var))
         pub = self._pubs.get(key)
         if pub is None:
@@ -779,10 +783,7 @@ class AppRuntime:
                     self._markers[name] = value
                     if wake:
                         waker.set()
-            if key == getattr(waker, "keyexpr", None):
-                waker.route(functools.partial(on_marker, wake=False))
-            else:
-                self._subs.append(self.transport.subscribe(key, on_marker))
+            self._listen(key, on_marker)
         if ls.master:
             self._members_up: set[str] = set()
 

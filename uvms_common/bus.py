@@ -313,11 +313,10 @@ class ContainerBus:
 
     def __init__(self, base):
         self.base = base
-        self._subs: list[_LocalSub] = []
-        self._routes: dict[str, list[_LocalSub]] = {}
+        # Delivery between the container's apps, and their latest puts (for
+        # get): an in-memory hub of their own.
+        self._here = InMemoryHub().transport()
         self._outbox: collections.deque = collections.deque()
-        #: key -> (the latest put of the container's apps, its JSON), for get
-        self._latest: dict[str, tuple] = {}
 
     def transport(self) -> "ContainerTransport":
         return ContainerTransport(self)
@@ -330,8 +329,8 @@ class ContainerBus:
             put(data)
 
     def _publisher(self, key: str) -> Callable[[bytes], None]:
-        remote = self.base.publisher(key)
-        queue, routes, latest = self._outbox.append, self._routes, self._latest
+        remote, local, queue = self.base.publisher(key), self._here.publisher(key), \
+            self._outbox.append
 
         def put(payload):
             # The JSON first, on the publisher's thread: a value that cannot
@@ -339,15 +338,7 @@ class ContainerBus:
             # error), before anyone got it; and what the bus gets is what
             # the apps got, whatever a receiver does with its mail later.
             data = _as_bytes(payload)
-            latest[key] = (payload, data)
-            subs = routes.get(key)
-            if subs is None:
-                subs = routes[key] = [s for s in self._subs if s.matches(key)]
-            for s in subs:
-                try:
-                    s.cb(key, payload, None)
-                except Exception:   # as on a transport thread: never reach the publisher
-                    pass
+            local(payload)
             queue((remote, data))
         return put
 
@@ -357,35 +348,34 @@ class ContainerBus:
         published, e.g. at startup); the later of the two by envelope time."""
         from .messages import decode   # messages does not import this module
         out = dict(self.base.get(keyexpr, timeout=timeout))
-        matches = keyexpr_matcher(keyexpr)
-        for key, (payload, data) in list(self._latest.items()):
-            if not matches(key):
-                continue
+        for key, data in self._here.get(keyexpr):
             theirs = out.get(key)
             try:
-                if theirs is None or decode(payload).time >= decode(theirs).time:
+                if theirs is None or decode(data).time >= decode(theirs).time:
                     out[key] = data
             except Exception:   # the db's copy is not ours to judge: ours wins
                 out[key] = data
         return list(out.items())
 
-    def _subscribe(self, keyexpr: str, callback) -> "_LocalSub":
-        sub = _LocalSub(self, keyexpr_matcher(keyexpr), callback,
-                        self.base.subscribe(keyexpr, callback))
-        self._subs.append(sub)
-        self._routes.clear()
-        return sub
+    def _subscribe(self, keyexpr: str, callback) -> "_BothSubs":
+        def local(key, payload, sender=None):
+            try:
+                callback(key, payload, sender)
+            except Exception:   # as on a transport thread: never reach the publisher
+                pass
+        return _BothSubs(self._here.subscribe(keyexpr, local),
+                         self.base.subscribe(keyexpr, callback))
 
 
-class _LocalSub:
-    def __init__(self, bus: ContainerBus, matches, cb, remote):
-        self.bus, self.matches, self.cb, self.remote = bus, matches, cb, remote
+class _BothSubs:
+    """A container app's subscription: inside the container and on the bus."""
+
+    def __init__(self, *subs):
+        self.subs = subs
 
     def close(self):
-        if self in self.bus._subs:
-            self.bus._subs.remove(self)
-            self.bus._routes.clear()
-        self.remote.close()
+        for s in self.subs:
+            s.close()
 
 
 class ContainerTransport:
