@@ -97,6 +97,31 @@ class _Handle:
                 pass
 
 
+class _Polled(_Handle):
+    """A subscription of :meth:`ZenohTransport.subscribe_polled`."""
+
+    def __init__(self, sub, callback):
+        super().__init__(sub)
+        self._recv = sub.try_recv
+        self._callback = callback
+
+    def poll(self) -> int:
+        """Hand what arrived to the callback; returns how many samples."""
+        recv, callback, n = self._recv, self._callback, 0
+        while True:
+            try:
+                sample = recv()
+            except Exception:   # undeclared (closing): nothing more to hand
+                return n
+            if sample is None:
+                return n
+            n += 1
+            try:
+                callback(str(sample.key_expr), sample.payload.to_bytes(), sample.attachment)
+            except Exception:   # as for a callback: one bad sample is not the poller's end
+                pass
+
+
 #: attachment of a wake-up put from :meth:`ChannelWaker.set`
 _NUDGE = b"@uvms-nudge"
 #: prefix of the attachment of a timeout put (followed by the wait's number)
@@ -308,6 +333,30 @@ class ZenohTransport:
                 pass
         return self._keep(self.session.declare_subscriber(keyexpr, direct(on_sample),
                                                           allowed_origin=self._origin))
+
+    #: samples a polled subscription holds between two polls
+    POLL_CAPACITY = 1 << 16
+
+    def subscribe_polled(self, keyexpr: str, callback) -> "_Polled":
+        """A subscription whose samples wait in a channel until ``poll()``,
+        which hands them, in arrival order, to ``callback(key, payload,
+        sender)`` on the polling thread.
+
+        Zenoh's network thread only pushes into the channel and never takes
+        the GIL for them: no thread switch per sample (with a Python
+        callback, each sample waits for the GIL the app thread holds).  For
+        mail that wakes nobody (all mail under lockstep, the logger's).
+        When the channel is full the network thread waits for the next poll
+        (back-pressure, never a loss), so poll at least every few tenths of
+        a second.
+        """
+        sub = self.session.declare_subscriber(
+            keyexpr, zenoh.handlers.FifoChannel(self.POLL_CAPACITY),
+            allowed_origin=self._origin)
+        h = _Polled(sub, callback)
+        with self._lock:
+            self._handles.append(h)
+        return h
 
     def waker(self, keyexpr: str) -> ChannelWaker:
         """A :class:`ChannelWaker` whose fast key is ``keyexpr``."""

@@ -76,12 +76,12 @@ def _transport(args):
 # ---- subcommands ------------------------------------------------------------
 def cmd_db(args) -> int:
     from .runner import BusOptions, build_runtime, run_process
-    runtime, endpoints = build_runtime("db", mission_file=args.mission, instance="db",
+    runtime, plan = build_runtime("db", mission_file=args.mission, instance="db",
                                        overrides=args.overrides,
                                        opts=BusOptions(args.community, args.port, args.connect))
     if args.listen:
         runtime.config["listen"] = list(runtime.config["listen"]) + args.listen
-    _exit_now(run_process(runtime, endpoints))
+    _exit_now(run_process(runtime, plan))
 
 
 def cmd_app(args) -> int:
@@ -93,10 +93,10 @@ def cmd_app(args) -> int:
             print(interface_text(cls, args.instance))
         return 0
     from .runner import BusOptions, build_runtime, run_process
-    runtime, endpoints = build_runtime(args.name, mission_file=args.mission,
+    runtime, plan = build_runtime(args.name, mission_file=args.mission,
                                        instance=args.instance, overrides=args.overrides,
                                        opts=BusOptions(args.community, args.port, args.connect))
-    _exit_now(run_process(runtime, endpoints))
+    _exit_now(run_process(runtime, plan))
 
 
 def cmd_container(args) -> int:
@@ -104,9 +104,9 @@ def cmd_container(args) -> int:
     if not args.mission:
         raise ConfigError("uvms container: --mission FILE is required (the container is "
                           "declared there)")
-    group, endpoints = build_group(args.name, mission_file=args.mission, overrides=args.overrides,
+    group, plan = build_group(args.name, mission_file=args.mission, overrides=args.overrides,
                                    opts=BusOptions(args.community, args.port, args.connect))
-    _exit_now(run_group(group, endpoints))
+    _exit_now(run_group(group, plan))
 
 
 def _exit_now(code: int) -> None:
@@ -133,6 +133,10 @@ def cmd_validate(args) -> int:
     for cname, members in mission.containers().items():
         print(f"container {cname}: one process, one thread: "
               + ", ".join(p.name for p in members))
+    pins = [(n, mission.cpus(n)[0]) for n in mission.os_processes()]
+    if any(c for _, c in pins):
+        print("CPUs: " + ", ".join(f"{n} {','.join(map(str, c))}" for n, c in pins if c)
+              + "; the others any")
     if s["clock"] == "lockstep":
         print("lockstep: each step runs a process after the ones it shares variables with")
         for name, w in mission.chain_waits().items():

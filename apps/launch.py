@@ -204,6 +204,12 @@ class Launcher:
         p = self.progress
         if "phase" not in p:
             return
+        try:
+            for key, payload in self.transport.get(keys.var_key(self.community, "EE_ERROR"),
+                                                   timeout=0.5):
+                self._on_progress(key, payload)
+        except Exception:   # progress is a nicety: a slow db must not stop the watch
+            pass
         ee = f"  |sigma1~| {p['ee'] * 100:5.2f} cm" if "ee" in p else ""
         self.out.note(f"t {p['t']:7.2f} s  phase {p['phase']:<10}{ee}")
 
@@ -226,8 +232,10 @@ class Launcher:
             self.transport.watch_tokens(keys.live_key(self.community, "*"), self._on_token)
             self.transport.subscribe(keys.var_key(self.community, "MISSION_COMPLETE"),
                                      self._on_complete)
-            for var in ("MISSION_PHASE", "EE_ERROR"):  # progress: phase, time, error
-                self.transport.subscribe(keys.var_key(self.community, var), self._on_progress)
+            # Progress: the phase as it changes; time and error once a second
+            # from the db (_show_progress), not a message every step.
+            self.transport.subscribe(keys.var_key(self.community, "MISSION_PHASE"),
+                                     self._on_progress)
             self._wait_up(self.db, timeout)
             for child in self.children:
                 self._spawn(child)
@@ -363,6 +371,9 @@ def launch(path: str, *, out: str | None = None, overrides=(), stream: TextIO = 
     in-memory bus instead (lockstep; the same results, no db, no children).
     """
     mission = load_mission(path, overrides=overrides, app_lookup=app_class)
+    if not in_process:
+        from .runner import check_cpus
+        check_cpus(mission)   # a CPU this machine lacks: before anything starts
     run_dir = Path(out) if out else default_run_dir(mission)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "launch.json").write_text(json.dumps({

@@ -56,6 +56,42 @@ class BusOptions:
         return [bus.endpoint(self.port or settings["port"])]
 
 
+@dataclass(frozen=True)
+class SessionPlan:
+    """How an app process opens its bus session.
+
+    Attributes
+    ----------
+    endpoints : list of str
+        Where the db is.
+    batch_threads : bool
+        Start zenoh's threads under ``SCHED_BATCH`` (mission key
+        ``global.bus_threads``; Linux only, elsewhere there is nothing to
+        do).  A woken batch thread waits for the running one to block
+        instead of preempting it: when the app thread publishes a step's
+        variables, zenoh's sending thread does not take the CPU at the
+        first put and again at each next one, but sends them together once
+        the app waits (bench/pipeline.py, lockstep composed on 2 cores:
+        11-12x against 8-9x).  What zenoh receives only queues for the app
+        thread (channels, or callbacks that queue), which would take it
+        after its work anyway.
+    """
+    endpoints: list[str]
+    batch_threads: bool = False
+
+    def open(self) -> "zenoh.Session":
+        """Open the session; the threads zenoh starts inherit this thread's
+        scheduling policy, which is restored afterwards."""
+        batch = self.batch_threads and hasattr(os, "SCHED_BATCH")
+        if batch:
+            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+        try:
+            return bus.open_session(connect=self.endpoints)
+        finally:
+            if batch:
+                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+
+
 def set_parent_death_signal(sig: int = signal.SIGTERM) -> None:
     """Ask Linux to send ``sig`` to this process when its parent dies.
 
@@ -108,13 +144,48 @@ def _watch_parent(runtime: AppRuntime) -> None:
     threading.Thread(target=loop, name="parent-watch", daemon=True).start()
 
 
+def _cpus_here(mission: Mission, name: str) -> tuple[int, ...]:
+    """The CPUs process ``name`` of ``mission`` asks for, checked against
+    those this process may use; ConfigError naming the mission key."""
+    cpus, key = mission.cpus(name)
+    if not cpus:
+        return ()
+    if not hasattr(os, "sched_setaffinity"):
+        raise ConfigError(f"CPU affinity is not supported on {sys.platform}; remove {key}",
+                          file=str(mission.path), key=key)
+    here = os.sched_getaffinity(0)
+    missing = sorted(set(cpus) - here)
+    if missing:
+        raise ConfigError(f"CPU {', '.join(map(str, missing))} is not available on this "
+                          f"machine (CPUs here: {', '.join(map(str, sorted(here)))})",
+                          file=str(mission.path), key=key)
+    return cpus
+
+
+def check_cpus(mission: Mission) -> None:
+    """Raise ConfigError if a process of ``mission`` asks for a CPU this
+    machine does not have (before ``uvms launch`` starts anything)."""
+    for name in mission.os_processes():
+        _cpus_here(mission, name)
+
+
+def pin_cpus(mission: Mission, name: str) -> None:
+    """Keep this process (all its threads, which zenoh starts later) on the
+    CPUs that ``mission`` gives process or container ``name``, if any."""
+    cpus = _cpus_here(mission, name)
+    if cpus:
+        os.sched_setaffinity(0, cpus)
+
+
 def build_runtime(app_name: str, *, mission_file: str | None, instance: str | None,
                   overrides: Sequence[str], opts: BusOptions,
-                  mission: Mission | None = None) -> tuple[AppRuntime, list[str]]:
+                  mission: Mission | None = None, pin: bool = True
+                  ) -> tuple[AppRuntime, SessionPlan]:
     """Resolve everything an app process needs; raises ConfigError before any I/O.
 
     ``mission`` is ``mission_file`` already loaded with ``overrides`` (the
-    apps of a container share one load)."""
+    apps of a container share one load).  With ``pin``, the process is
+    kept on the CPUs the mission gives it (a container pins itself)."""
     cls = app_class(app_name)
     if mission_file:
         if mission is None:
@@ -131,6 +202,8 @@ def build_runtime(app_name: str, *, mission_file: str | None, instance: str | No
                                   file=str(mission.path))
             spec_config, remap, name, file = spec.config, spec.remap, spec.name, str(mission.path)
         lockstep = mission.lockstep(name)
+        if pin:
+            pin_cpus(mission, name)
     else:
         lockstep = None
         settings = resolve(GLOBAL_PARAMS, {}, where="global")
@@ -158,11 +231,15 @@ def build_runtime(app_name: str, *, mission_file: str | None, instance: str | No
                          clock=clock, config=spec_config, remap=remap, file=file,
                          seed=settings["seed"], run_dir=os.environ.get(ENV_RUN_DIR),
                          lockstep=lockstep)
-    return runtime, opts.endpoints(settings)
+    # The db is the router: its threads route everyone's mail and keep the
+    # normal policy.
+    return runtime, SessionPlan(opts.endpoints(settings),
+                                batch_threads=settings["bus_threads"] == "batch"
+                                and app_name != "db")
 
 
 def build_group(container: str, *, mission_file: str, overrides: Sequence[str],
-                opts: BusOptions) -> tuple[AppGroup, list[str]]:
+                opts: BusOptions) -> tuple[AppGroup, SessionPlan]:
     """The runtimes of a mission's container, as an :class:`AppGroup`."""
     mission = load_mission(mission_file, overrides=overrides, app_lookup=app_class)
     members = mission.containers().get(container)
@@ -173,20 +250,22 @@ def build_group(container: str, *, mission_file: str, overrides: Sequence[str],
     # One clock epoch for all its apps, also when it runs without a launcher
     # (under warp each app's clock would otherwise start from its own).
     os.environ.setdefault(ENV_EPOCH, repr(time.time()))
-    runtimes, endpoints = [], []
+    runtimes, plan = [], None
     for spec in members:
-        rt, endpoints = build_runtime(spec.app, mission_file=mission_file, instance=spec.name,
-                                      overrides=overrides, opts=opts, mission=mission)
+        rt, plan = build_runtime(spec.app, mission_file=mission_file, instance=spec.name,
+                                      overrides=overrides, opts=opts, mission=mission,
+                                      pin=False)
         runtimes.append(rt)
+    pin_cpus(mission, container)
     try:
-        return AppGroup(runtimes, name=container), endpoints
+        return AppGroup(runtimes, name=container), plan
     except ArgumentError as exc:
         raise ConfigError(f"container {container!r}: {exc}", file=str(mission.path)) from None
 
 
-def run_group(group: AppGroup, endpoints: list[str]) -> int:
+def run_group(group: AppGroup, plan: SessionPlan) -> int:
     """Open one bus session for a container's apps, run them, close."""
-    session = bus.open_session(connect=endpoints)
+    session = plan.open()
     shared = ContainerBus(bus.ZenohTransport(session, sender=group.name, owned=False,
                                              remote_only=True))
     for rt in group.runtimes:
@@ -196,14 +275,14 @@ def run_group(group: AppGroup, endpoints: list[str]) -> int:
     return _run_signalled(group, group.runtimes[0], closing)
 
 
-def run_process(runtime: AppRuntime, endpoints: list[str]) -> int:
+def run_process(runtime: AppRuntime, plan: SessionPlan) -> int:
     """Open the bus, run the app, close; returns the exit code."""
     if runtime.app_cls.NAME == "db":
         cfg = runtime.config
         listen = [bus.endpoint(cfg["port"])] + list(cfg["listen"])
         session = bus.open_session(mode="router", listen=listen, connect=cfg["connect"])
     else:
-        session = bus.open_session(connect=endpoints)
+        session = plan.open()
     runtime.transport = bus.ZenohTransport(session, sender=runtime.instance)
     return _run_signalled(runtime, runtime, [runtime.transport])   # it owns the session
 

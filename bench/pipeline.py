@@ -71,9 +71,13 @@ def _process_rss(path: str) -> dict[str, int]:
 class Watcher:
     """A bus session in this process that timestamps chosen variables."""
 
-    def __init__(self, port: int, community: str, variables: list[str]):
+    def __init__(self, port: int, community: str, variables: list[str],
+                 first_only: tuple[str, ...] = ()):
         self.t = None
         self.port, self.community, self.variables = port, community, variables
+        # Variables of which only the first sample counts: the others are
+        # dropped unread, so that watching costs the run next to nothing.
+        self.first_only = set(first_only)
         self.samples: dict[str, list] = {v: [] for v in variables}
         self.lock = threading.Lock()
 
@@ -91,6 +95,8 @@ class Watcher:
 
     def _on(self, var, payload):
         now = time.time()   # the clock realtime apps stamp envelopes with
+        if var in self.first_only and self.samples[var]:
+            return
         try:
             msg = messages.decode(payload)
         except messages.MessageError:
@@ -103,7 +109,8 @@ class Watcher:
             self.t.close()
 
 
-def _launch(mission: str, port: int, out: Path, watch: list[str], extra=()) -> tuple[Watcher, dict]:
+def _launch(mission: str, port: int, out: Path, watch: list[str], extra=(),
+            first_only: tuple[str, ...] = ()) -> tuple[Watcher, dict]:
     overrides = [f"global.port={port}", *extra]
     cmd = [sys.executable, "-m", "apps.cli", "launch", mission, "--out", str(out)]
     for o in overrides:
@@ -111,7 +118,8 @@ def _launch(mission: str, port: int, out: Path, watch: list[str], extra=()) -> t
     out.mkdir(parents=True, exist_ok=True)
     log = open(out / "bench-launch.log", "w")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
-    w = Watcher(port, load_mission(mission, app_lookup=app_class).settings["community"], watch)
+    w = Watcher(port, load_mission(mission, app_lookup=app_class).settings["community"], watch,
+                first_only)
     rss: dict[str, int] = {}
     # The /proc scan below holds the GIL; let the watcher's callbacks in
     # within 0.1 ms, as in the apps (apps.runner.tune_process).
@@ -135,14 +143,14 @@ def _launch(mission: str, port: int, out: Path, watch: list[str], extra=()) -> t
 def lockstep_bus(tmp: Path, mission_file: str = "pulley.yaml") -> dict:
     mission = str(ROOT / "missions" / mission_file)
     w, rss = _launch(mission, bus.free_port(), tmp / mission_file,
-                     ["NAV_TRUTH", "MISSION_COMPLETE"])
+                     ["NAV_TRUTH", "MISSION_COMPLETE"], first_only=("NAV_TRUTH",))
     first, done = w.samples["NAV_TRUTH"][0], w.samples["MISSION_COMPLETE"][0]
     wall = done[0] - first[0]
     sim = done[1].time - first[1].time
+    steps = round(sim / load_mission(mission, app_lookup=app_class).settings["lockstep_dt"])
     return {"mission": f"missions/{mission_file}", "sim_s": sim, "wall_s": wall,
-            "real_time_factor": sim / wall,
-            "steps": len(w.samples["NAV_TRUTH"]), "ms_per_step": 1e3 * wall / max(
-                1, round(sim / 0.02)), "goal": 10.0, "peak_rss_kb": rss}
+            "real_time_factor": sim / wall, "steps": steps,
+            "ms_per_step": 1e3 * wall / max(1, steps), "goal": 10.0, "peak_rss_kb": rss}
 
 
 def in_process() -> dict:

@@ -89,3 +89,25 @@ def port():
 def write_mission(path: Path, text: str) -> Path:
     path.write_text(text)
     return path
+
+
+def on_this_machine(mission: Path, tmp_path: Path) -> str:
+    """``mission``, or a copy of it whose ``cpus`` lists name CPUs this
+    machine has (CPU n becomes the n-th one here, modulo their number) when
+    it lacks one of those the file gives: a shipped mission pins CPUs 0 and
+    1, which a cpuset may not offer."""
+    import os
+    import re
+    here = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    text = mission.read_text()
+    pins = re.compile(r"(cpus: *)\[([0-9, ]*)\]")
+    wanted = {int(c) for m in pins.finditer(text) for c in m.group(2).split(",") if c.strip()}
+    if not here or wanted <= set(here):
+        return str(mission)
+
+    def remap(m):
+        cpus = [here[int(c) % len(here)] for c in m.group(2).split(",") if c.strip()]
+        return f"{m.group(1)}[{', '.join(map(str, dict.fromkeys(cpus)))}]"
+    copy = tmp_path / mission.name
+    copy.write_text(pins.sub(remap, text))
+    return str(copy)

@@ -286,3 +286,41 @@ def test_mail_mode_falls_back_to_the_tick_when_mail_stops(mail_at, loop_at, iter
             put(hub, "IN", "double", 1.0, seq=k + 1, time=now)
         rt.cycle(now)
     assert ran == pytest.approx(iterations_at)
+
+
+def _marker(hub, name: str, t: float) -> None:
+    from uvms_common.bus import lockstep_key
+    hub.transport().publisher(lockstep_key(C, name))(
+        messages.encode("double", t, time=t, source=name, seq=0))
+
+
+@pytest.mark.parametrize("markers, woken", [
+    ([("a", 0.02)], False),                 # b's still to come: no wake-up for nothing
+    ([("a", 0.02), ("b", 0.02)], False),    # and c's of the step before
+    ([("c", 0.0)], False),
+    ([("c", 0.0), ("a", 0.02)], False),
+    ([("c", 0.0), ("a", 0.02), ("b", 0.02)], True),   # step 1 may run
+    ([("b", 0.02), ("a", 0.02), ("c", 0.0)], True),
+])
+def test_a_step_marker_wakes_the_app_thread_only_when_the_step_may_run(markers, woken):
+    from uvms_common.app import Lockstep
+    hub = InMemoryHub()
+    rt = runtime(hub, lockstep=Lockstep(dt=0.02, after=("a", "b"), after_previous=("c",),
+                                        members=("a", "b", "rec", "c")))
+    rt._awaiting = (0.02, False)    # as _wait_ready sets it for step 1 (t = 0.02 s)
+    while rt._wake.wait(0):         # what start() may have left
+        pass
+    for name, t in markers:
+        _marker(hub, name, t)
+    assert rt._wake.wait(0) is woken
+    assert rt.ready(1) is woken
+
+
+def test_no_step_awaited_no_wake():
+    from uvms_common.app import Lockstep
+    hub = InMemoryHub()
+    rt = runtime(hub, lockstep=Lockstep(dt=0.02, after=("a",), members=("a", "rec")))
+    while rt._wake.wait(0):
+        pass
+    _marker(hub, "a", 0.0)          # the thread is busy with a step: it looks itself
+    assert not rt._wake.wait(0) and rt.ready(0)

@@ -160,3 +160,112 @@ def test_mail_mode_app_waits_in_the_channel_and_keeps_data_before_its_wake(route
     for i in (1.0, 2.0, 3.0):
         assert app.seen.index(("DATA", 10 * i)) < app.seen.index(("PING", i))
     rt.transport.close()
+
+
+# ---- polled subscriptions (ZenohTransport.subscribe_polled) -----------------
+def test_a_polled_subscription_holds_samples_until_poll_in_arrival_order(router, other):
+    t = bus.ZenohTransport.connect([bus.endpoint(router)], sender="poller")
+    got = []
+    try:
+        h = t.subscribe_polled("uvms/wk/*", lambda k, p, s=None: got.append((k, p, s)))
+        pubs = {v: other.declare_publisher(f"uvms/wk/{v}") for v in ("A", "B")}
+        wait_for(lambda: all(p.matching_status.matching for p in pubs.values()),
+                 what="the polled subscription")
+        for i in range(5):
+            pubs["AB"[i % 2]].put(str(i).encode(), attachment=b"sender-x")
+        wait_for(lambda: (h.poll(), len(got))[1] == 5, what="five samples")
+        assert [(k.rsplit("/", 1)[-1], p) for k, p, _ in got] == [
+            ("A", b"0"), ("B", b"1"), ("A", b"2"), ("B", b"3"), ("A", b"4")]
+        assert keys.sender_name(got[0][2]) == "sender-x"
+        time.sleep(0.05)        # nothing arrives behind the application's back...
+        assert h.poll() == 0 and len(got) == 5
+    finally:
+        t.close()
+    assert h.poll() == 0        # ...and a closed subscription has nothing to hand
+
+
+def test_a_failing_callback_does_not_stop_the_poll(router, other):
+    t = bus.ZenohTransport.connect([bus.endpoint(router)])
+    got = []
+
+    def callback(key, payload, sender=None):
+        if payload == b"bad":
+            raise ValueError("a bad sample")
+        got.append(payload)
+    try:
+        h = t.subscribe_polled("uvms/wk/C", callback)
+        pub = other.declare_publisher("uvms/wk/C")
+        wait_for(lambda: pub.matching_status.matching, what="the polled subscription")
+        for p in (b"1", b"bad", b"2"):
+            pub.put(p)
+        wait_for(lambda: (h.poll(), len(got))[1] == 2, what="the good samples")
+        assert got == [b"1", b"2"]
+    finally:
+        t.close()
+
+
+class Sink(App):
+    NAME = "sink"
+    SUBSCRIBES = (Sub("DATA", "double"),)
+    DEFAULTS = {"app_tick": 50.0, "db_timeout": 0.0}
+
+    def on_startup(self, config):
+        self.seen = []
+
+    def on_new_mail(self, mail):
+        self.seen.extend(m.value for m in mail if not m.initial)
+
+
+def test_lockstep_mail_is_polled_and_taken_while_a_step_waits(router, other):
+    from uvms_common.app import Lockstep
+    # Waits for a process that never comes: the wait's timeouts move the mail
+    # out of zenoh's channel, so it could never fill up and stall the session.
+    t = bus.ZenohTransport.connect([bus.endpoint(router)], sender="sink")
+    rt = AppRuntime(Sink, transport=t, community="wk",
+                    lockstep=Lockstep(dt=0.02, after=("ghost",), members=("ghost", "sink")))
+    rt.start()
+    try:
+        assert len(rt._polled) == 1                                        # noqa: SLF001
+        data = other.declare_publisher("uvms/wk/DATA")
+        wait_for(lambda: data.matching_status.matching, what="the app's subscription")
+        data.put(messages.encode("double", 1.0, time=0.0, source="t", seq=1))
+        th = threading.Thread(target=rt._wait_ready, args=(0.0, True), daemon=True)  # noqa: SLF001
+        th.start()
+        wait_for(lambda: len(rt._inbox) == 1, what="the pump during the wait")  # noqa: SLF001
+        assert rt.app.seen == []        # taken from zenoh, delivered at the step
+    finally:
+        rt.stop()
+        th.join(5)
+        rt.close()
+        t.close()
+
+
+# ---- process settings (apps.runner) ----------------------------------------
+POLICIES = """
+import json, os, sys, threading
+from apps.runner import SessionPlan
+before = set(os.listdir("/proc/self/task"))
+session = SessionPlan([sys.argv[1]], batch_threads=sys.argv[2] == "1").open()
+new = set(os.listdir("/proc/self/task")) - before
+print(json.dumps({"caller": os.sched_getscheduler(0),
+                  "zenoh": sorted({os.sched_getscheduler(int(t)) for t in new})}))
+session.close()
+os._exit(0)
+"""
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_BATCH"), reason="Linux only")
+@pytest.mark.parametrize("batch", [True, False])
+def test_a_session_plan_starts_zenoh_s_threads_as_batch_and_restores_the_caller(router, batch):
+    # In a process of its own: zenoh's thread pools are made once per process.
+    import json
+    import os
+    import subprocess
+    import sys
+    from tests.conftest import ROOT
+    r = subprocess.run([sys.executable, "-c", POLICIES, bus.endpoint(router), str(int(batch))],
+                       cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    got = json.loads(r.stdout)
+    assert got["caller"] == os.SCHED_OTHER          # the app thread as it was
+    assert got["zenoh"] == [os.SCHED_BATCH if batch else os.SCHED_OTHER]

@@ -306,3 +306,75 @@ def test_a_container_s_apps_share_one_clock_epoch_under_warp(tmp_path, monkeypat
     group, _ = build_group("box", mission_file=str(path), overrides=[], opts=BusOptions())
     a, b = (rt.clock for rt in group.runtimes)
     assert a.warp == b.warp == 10.0 and a.epoch == b.epoch
+
+
+class PollingBase:
+    """An in-memory transport that holds a polled subscription's samples
+    until ``poll()``, as apps.bus.ZenohTransport.subscribe_polled does."""
+
+    def __init__(self, hub: InMemoryHub):
+        self.t = hub.transport(remote_only=True)
+
+    def __getattr__(self, name):
+        return getattr(self.t, name)
+
+    def subscribe_polled(self, keyexpr, callback):
+        held: list = []
+        sub = self.t.subscribe(keyexpr, lambda k, p, s=None: held.append((k, p, s)))
+
+        class Handle:
+            def poll(self):
+                n = len(held)
+                for item in held[:n]:
+                    callback(*item)
+                del held[:n]
+                return n
+
+            def close(self):
+                sub.close()
+        return Handle()
+
+
+@pytest.mark.parametrize("polling", [True, False])
+def test_a_container_app_s_mail_from_the_bus_waits_for_the_poll_and_a_mate_s_does_not(polling):
+    hub = InMemoryHub()
+    cbus = ContainerBus(PollingBase(hub) if polling else hub.transport(remote_only=True))
+    got = []
+    sub = cbus.transport().subscribe_polled(keys.var_key(COMMUNITY, "X"),
+                                            lambda k, p, s=None: got.append(p))
+    mate = cbus.transport().publisher(keys.var_key(COMMUNITY, "X"))
+    outside = Observer(hub, "Y")
+    outside.put("X", 1.0)                   # from another process
+    mate(messages.Message("double", 2.0, 0.0, "mate", 1))
+    # a mate's mail at once; the bus's at the poll (or at once on a bus that cannot hold it)
+    values = [messages.decode(p).value if isinstance(p, bytes) else p.value for p in got]
+    assert values == ([2.0] if polling else [1.0, 2.0])
+    assert sub.poll() == (1 if polling else 0)
+    values = [messages.decode(p).value if isinstance(p, bytes) else p.value for p in got]
+    assert sorted(values) == [1.0, 2.0]
+
+
+def test_a_long_lockstep_wait_takes_every_member_s_polled_mail():
+    from uvms_common.app import Lockstep
+    # r1 waits for a process that never comes; r2 never runs, but the mail
+    # for it still leaves the transport's queue (which could else fill up)
+    hub = InMemoryHub()
+    chain = ("ghost", "r1", "r2")
+    runtimes = [AppRuntime(Relay, transport=None, community=COMMUNITY, instance=name,
+                           clock=LockstepClock(0.0), remap={"IN": var, "OUT": f"{var}2"},
+                           lockstep=Lockstep(dt=0.02, after=(after,), members=chain))
+                for name, var, after in (("r1", "X", "ghost"), ("r2", "Y", "r1"))]
+    group = AppGroup(runtimes, name="box")
+    cbus = ContainerBus(PollingBase(hub))
+    for rt in runtimes:
+        rt.transport = cbus.transport()
+    group.flush = cbus.flush
+    th = run_in_thread(group)
+    try:
+        Observer(hub, "Z").put("Y", 1.0)
+        wait_for(lambda: len(runtimes[1]._inbox) == 1, what="r2's mail taken from the bus")
+        assert runtimes[1].app.relayed == 0      # taken from the bus, not delivered
+    finally:
+        group.stop()
+        th.join(10)
+    assert not th.is_alive()

@@ -59,6 +59,25 @@ BAD = [
      .replace("  - app: counter\n", "  - app: counter\n    container: box\n"
               "    clocked: false\n"), 15, "processes[1].clocked",
      "mixes a clocked process (relay) and an unclocked one (counter)"),
+    ("a CPU twice", GOOD.replace("  - app: counter\n", "  - app: counter\n    cpus: [1, 1]\n"),
+     12, "processes[1].cpus", "a CPU is listed twice"),
+    ("a negative CPU", GOOD.replace("  - app: counter\n", "  - app: counter\n    cpus: [-1]\n"),
+     12, "processes[1].cpus", "below the minimum"),
+    ("the db on a CPU twice", GOOD.replace("logger: false", "logger: false\n  db_cpus: [0, 0]"),
+     6, "global.db_cpus", "a CPU is listed twice"),
+    ("a container's apps on different CPUs",
+     GOOD.replace("  - app: relay\n", "  - app: relay\n    container: box\n    cpus: [0]\n")
+     .replace("  - app: counter\n", "  - app: counter\n    container: box\n    cpus: [1]\n"),
+     15, "processes[1].cpus", "its apps cannot run on different CPUs (relay: [0], counter: [1])"),
+    ("logger_cpus without the default logger",
+     GOOD.replace("logger: false", "logger: false\n  logger_cpus: [1]"), 6, "global.logger_cpus",
+     "logger_cpus is for the default logger, but global.logger is false"),
+    ("logger_cpus beside a listed logger",
+     GOOD.replace("logger: false", "logger: true\n  logger_cpus: [1]")
+     + "  - app: logger\n    clocked: false\n", 6, "global.logger_cpus",
+     "the mission lists its own logger (set cpus there)"),
+    ("bus threads", GOOD.replace("logger: false", "logger: false\n  bus_threads: fifo"), 6,
+     "global.bus_threads", "'fifo' is not one of batch, normal"),
 ]
 
 
@@ -164,3 +183,79 @@ def test_containers_keep_process_order_and_launch_starts_one_process_each(tmp_pa
     assert world.argv[3:5] == ["container", "world"] and world.spec.required
     # the lockstep chain is the processes' own, whatever runs them
     assert mission.chain() == [p.name for p in mission.processes if p.clocked]
+
+
+CPUS = """\
+mission: pins
+global: {community: pins, logger: true, db_cpus: [0], logger_cpus: [1]}
+processes:
+  - app: relay
+    container: box
+  - app: counter
+    container: box
+    cpus: [1, 0]
+  - app: timer
+  - app: relay
+    name: pinned
+    cpus: [0]
+"""
+
+
+def test_cpus_are_those_of_each_os_process(tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(CPUS)
+    m = load_mission(path, app_lookup=app_class)
+    assert m.os_processes() == ["db", "box", "logger", "timer", "pinned"]
+    assert {name: m.cpus(name) for name in m.os_processes()} == {
+        "db": ((0,), "global.db_cpus"),
+        "box": ((1, 0), "processes[1].cpus"),       # one member says it for the container
+        "logger": ((1,), "global.logger_cpus"),     # the default logger
+        "timer": ((), ""),                          # any CPU
+        "pinned": ((0,), "processes[3].cpus")}
+    assert m.settings["bus_threads"] == "batch"
+
+
+def test_validate_lists_the_cpus(procs, tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(CPUS)
+    r = procs.run("validate", str(path))
+    assert r.returncode == 0, r.stderr
+    assert "CPUs: db 0, box 1,0, logger 1, pinned 0; the others any" in r.stdout
+
+
+def test_a_cpu_this_machine_lacks_stops_launch_before_it_starts_anything(procs, tmp_path):
+    path = tmp_path / "m.yaml"
+    path.write_text(GOOD.replace("  - app: counter\n", "  - app: counter\n    cpus: [4095]\n"))
+    r = procs.run("launch", str(path), "--out", str(tmp_path / "run"))
+    assert r.returncode == 2, r.stderr
+    assert "processes[1].cpus: CPU 4095 is not available on this machine (CPUs here:" in r.stderr
+    assert not (tmp_path / "run").exists()
+
+
+PIN = """
+import os, sys
+from apps.registry import app_class
+from apps.runner import pin_cpus
+from uvms_common.mission import load_mission
+pin_cpus(load_mission(sys.argv[1], app_lookup=app_class), sys.argv[2])
+print(",".join(map(str, sorted(os.sched_getaffinity(0)))))
+"""
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_setaffinity"), reason="Linux only")
+@pytest.mark.parametrize("name", ["box", "db", "timer"])
+def test_a_process_keeps_to_its_cpus(tmp_path, name):
+    import os
+    import subprocess
+    import sys
+    here = sorted(os.sched_getaffinity(0))
+    one = here[-1]
+    path = tmp_path / "m.yaml"
+    path.write_text(CPUS.replace("[1, 0]", f"[{one}]").replace("db_cpus: [0]", f"db_cpus: [{one}]")
+                    .replace("logger_cpus: [1]", f"logger_cpus: [{one}]")
+                    .replace("cpus: [0]\n", f"cpus: [{one}]\n"))
+    r = subprocess.run([sys.executable, "-c", PIN, str(path), name], cwd=ROOT,
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    want = here if name == "timer" else [one]     # the timer may run anywhere
+    assert r.stdout.strip() == ",".join(map(str, want))

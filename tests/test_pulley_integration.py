@@ -18,7 +18,7 @@ import pytest
 from apps.experiment_run import run_one
 from uvms_common.experiment import analyse_run
 from uvms_common.rundata import RunData
-from tests.conftest import ROOT, pids_with, wait_for
+from tests.conftest import ROOT, on_this_machine, pids_with, wait_for
 from tests.test_bus_integration import Client
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -77,7 +77,7 @@ def test_in_process_equals_over_the_bus(bus_runs, tmp_path):
 def test_the_composed_mission_gives_the_same_steps(bus_runs, tmp_path):
     # world and control in two containers: the same lockstep results as
     # every process separate
-    composed = run_one(str(ROOT / "missions" / "pulley_composed.yaml"),
+    composed = run_one(on_this_machine(ROOT / "missions" / "pulley_composed.yaml", tmp_path),
                        ["kinematic_controller.scheme=FMKC", "global.seed=0"],
                        in_process=False, out_dir=tmp_path)
     assert composed.series("MISSION_PHASE").values == PHASES

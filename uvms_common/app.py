@@ -169,6 +169,11 @@ class App:
     PUBLISHES: ClassVar[tuple[Pub, ...]] = ()
     #: overrides of the common parameters' defaults, e.g. ``{"app_tick": 50.0}``
     DEFAULTS: ClassVar[Mapping[str, Any]] = {}
+    #: the app takes its mail in batches, at its ticks, and does not mind
+    #: the order between variables: mail that wakes nobody may wait on the
+    #: transport's side until then (see AppRuntime.register), as under
+    #: lockstep for every app
+    BATCHED_MAIL: ClassVar[bool] = False
 
     def __init__(self, runtime: "AppRuntime"):
         self._rt = runtime
@@ -375,6 +380,8 @@ class AppRuntime:
         self._wake_keys: set[str] = set()
         self._wake_patterns: list[Callable[[str], bool]] = []
         self._subs: list = []
+        self._polled: list[Callable[[], int]] = []   # polls of subscribe_polled handles
+        self._idle_pump: Callable[[], None] = self._pump   # see share
         self._sub_names: dict[str, str] = {}    # bus key -> declared name (exact subs)
         self._sub_types: dict[str, str | None] = {}
         self._pattern_types: list[tuple[Callable[[str], bool], str | None]] = []
@@ -454,7 +461,23 @@ class AppRuntime:
             inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
-        self._listen(keyexpr, on_sample)
+        polled = getattr(self.transport, "subscribe_polled", None)
+        batched = self.lockstep is not None or self.app_cls.BATCHED_MAIL
+        if batched and not wakes and polled is not None \
+                and keyexpr != getattr(self._wake, "keyexpr", None):
+            # Mail that wakes nobody waits on the transport's side until
+            # the app thread takes it (_pump): no thread switch per sample.
+            # Each variable's mail keeps its order; a batch holds the
+            # variables in the order of the subscriptions, not of arrival
+            # (as a ROS 2 executor's), which under lockstep is the same at
+            # every run (arrival order between processes that run side by
+            # side is not).  Other apps keep arrival order: a mail-mode
+            # app's wake mail must not overtake the data sent before it.
+            handle = polled(keyexpr, functools.partial(on_sample, wake=False))
+            self._subs.append(handle)
+            self._polled.append(handle.poll)
+        else:
+            self._listen(keyexpr, on_sample)
         try:
             for key, payload in self.transport.get(keyexpr, timeout=2.0):
                 self._inbox.append((key, payload, None, True))
@@ -493,7 +516,13 @@ class AppRuntime:
             info = self._keys_seen[key] = (self._local_name(key), self._expected_type(key))
         return info
 
+    def _pump(self) -> None:
+        """Move the polled subscriptions' samples into the inbox, in order."""
+        for poll in self._polled:
+            poll()
+
     def _drain(self) -> list[Mail]:
+        self._pump()
         mail = []
         inbox = self._inbox
         max_bytes = self.config["max_payload"]
@@ -709,7 +738,8 @@ class AppRuntime:
             self._guard("status", self._publish_status)
             self._next_status = now + self.config["status_period"]
 
-    def share(self, waker: Waker, stop: threading.Event, container: str = "") -> None:
+    def share(self, waker: Waker, stop: threading.Event, container: str = "",
+              pump: Callable[[], None] | None = None) -> None:
         """Wake and stop together with other runtimes that one thread runs
         (:class:`uvms_common.group.AppGroup`); call before :meth:`start`.
 
@@ -717,12 +747,15 @@ class AppRuntime:
         all; ``exit_code`` and ``exit_reason`` stay those of the one that
         stopped.  The transport's own waker (the fast key) is not used: one
         thread cannot wait in several channels.  ``container`` names the
-        group in the status report.
+        group in the status report.  ``pump`` takes every member's polled
+        mail, which a long lockstep wait of this one does now and then.
         """
         if self.app is not None:
             raise UvmsError(f"{self.instance}: share() after start()")
         self._wake, self._stop, self._shared = waker, stop, True
         self.container = container
+        if pump is not None:
+            self._idle_pump = pump
 
     def run(self) -> int:
         """Run until stopped (MOOS's Run loop); returns the exit code."""
@@ -768,6 +801,7 @@ class AppRuntime:
     def _start_lockstep(self) -> None:
         ls = self.lockstep
         self._markers: dict[str, float] = {}
+        self._awaiting: tuple[float, bool] | None = None   # the step _wait_ready waits for
         self._marker_pub = self.transport.publisher(keys.lockstep_key(self.community,
                                                                        self.instance))
         waker = self._wake
@@ -781,7 +815,11 @@ class AppRuntime:
                     return
                 if isinstance(value, float):
                     self._markers[name] = value
-                    if wake:
+                    # Wake the thread only once the step it waits for may
+                    # run: a wake per marker would cost a thread switch
+                    # (and a GIL hand-over) for every marker but the last.
+                    awaiting = self._awaiting
+                    if wake and awaiting is not None and not self._waiting_for(*awaiting):
                         waker.set()
             self._listen(key, on_marker)
         if ls.master:
@@ -806,18 +844,26 @@ class AppRuntime:
         """Wait until step ``t`` may run; False if stopping."""
         warned = False
         started = time.monotonic()
-        while True:
-            if self._check_stops():
-                return False
-            waiting = self._waiting_for(t, first)
-            if not waiting:
-                return True
-            if self._wake.wait(0.2):
-                self._wake.clear()
-            if not warned and time.monotonic() - started > self.lockstep.stall_warning:
-                warned = True
-                self.log(f"{self.instance}: lockstep: step {t:g} still waiting for "
-                         f"{', '.join(waiting)} after {self.lockstep.stall_warning:g} s")
+        # Set before the first look, so that a marker coming after that look
+        # sees it and wakes the thread (see on_marker in _start_lockstep).
+        self._awaiting = (t, first)
+        try:
+            while True:
+                if self._check_stops():
+                    return False
+                waiting = self._waiting_for(t, first)
+                if not waiting:
+                    return True
+                if self._wake.wait(0.2):
+                    self._wake.clear()
+                else:   # a long wait must not let the transport's queues fill up
+                    self._idle_pump()
+                if not warned and time.monotonic() - started > self.lockstep.stall_warning:
+                    warned = True
+                    self.log(f"{self.instance}: lockstep: step {t:g} still waiting for "
+                             f"{', '.join(waiting)} after {self.lockstep.stall_warning:g} s")
+        finally:
+            self._awaiting = None
 
     def _run_lockstep(self) -> None:
         """Lockstep: run step k when the processes this one waits for have
@@ -879,3 +925,4 @@ class AppRuntime:
             except Exception:
                 pass
         self._subs.clear()
+        self._polled.clear()

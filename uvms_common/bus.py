@@ -121,6 +121,10 @@ class Transport(Protocol):
 
     def subscribe(self, keyexpr: str, callback: Callable[..., None]) -> Handle: ...
 
+    # Optional: ``subscribe_polled(keyexpr, callback)`` returns a handle whose
+    # ``poll()`` hands what arrived to ``callback`` on the polling thread
+    # (apps.bus.ZenohTransport; AppRuntime.register uses it under lockstep).
+
     def get(self, keyexpr: str, timeout: float) -> list[tuple[str, bytes]]: ...
 
     def token(self, keyexpr: str) -> Handle: ...
@@ -357,21 +361,37 @@ class ContainerBus:
                 out[key] = data
         return list(out.items())
 
-    def _subscribe(self, keyexpr: str, callback) -> "_BothSubs":
+    def _local(self, keyexpr: str, callback):
         def local(key, payload, sender=None):
             try:
                 callback(key, payload, sender)
             except Exception:   # as on a transport thread: never reach the publisher
                 pass
-        return _BothSubs(self._here.subscribe(keyexpr, local),
-                         self.base.subscribe(keyexpr, callback))
+        return self._here.subscribe(keyexpr, local)
+
+    def _subscribe(self, keyexpr: str, callback) -> "_BothSubs":
+        return _BothSubs(self._local(keyexpr, callback), self.base.subscribe(keyexpr, callback))
+
+    def _subscribe_polled(self, keyexpr: str, callback) -> "_BothSubs":
+        """As :meth:`_subscribe`, but what comes over the bus waits for
+        ``poll()`` (when the base can poll, see
+        ``apps.bus.ZenohTransport.subscribe_polled``); a mate's mail is
+        delivered at once either way."""
+        polled = getattr(self.base, "subscribe_polled", None)
+        if polled is None:
+            return self._subscribe(keyexpr, callback)
+        remote = polled(keyexpr, callback)
+        return _BothSubs(self._local(keyexpr, callback), remote, poll=remote.poll)
 
 
 class _BothSubs:
     """A container app's subscription: inside the container and on the bus."""
 
-    def __init__(self, *subs):
+    def __init__(self, *subs, poll: Callable[[], int] | None = None):
         self.subs = subs
+        #: hands over what waits on the bus's side (nothing on a bus that
+        #: cannot hold it, see ContainerBus._subscribe_polled); returns how much
+        self.poll = poll or (lambda: 0)
 
     def close(self):
         for s in self.subs:
@@ -393,6 +413,11 @@ class ContainerTransport:
 
     def subscribe(self, keyexpr: str, callback) -> Handle:
         sub = self.bus._subscribe(keyexpr, callback)
+        self._handles.append(sub)
+        return sub
+
+    def subscribe_polled(self, keyexpr: str, callback) -> Handle:
+        sub = self.bus._subscribe_polled(keyexpr, callback)
         self._handles.append(sub)
         return sub
 

@@ -71,7 +71,12 @@ class AppGroup:
         self.wake = Waker()
         self.stop_event = threading.Event()
         for rt in self.runtimes:
-            rt.share(self.wake, self.stop_event, container=name)
+            rt.share(self.wake, self.stop_event, container=name, pump=self._pump)
+
+    def _pump(self) -> None:
+        """Take every app's polled mail (AppRuntime._pump), in order."""
+        for rt in self.runtimes:
+            rt._pump()
 
     @property
     def stopping(self) -> bool:

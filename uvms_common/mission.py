@@ -18,6 +18,7 @@ A mission has a ``global`` block and a ``processes`` list::
         config: {gain: 2.0}       # checked against the app's declared parameters
         container: control        # share one process with the other apps of this
                                   # container (uvms_common.group); default: its own
+        cpus: [0]                 # Linux CPU affinity of its process (default: any)
 
 Everything is checked before anything runs: a YAML error, an unknown app,
 an unknown or mistyped key or a value out of range raises
@@ -55,6 +56,14 @@ GLOBAL_PARAMS: tuple[Param, ...] = (
           help="how long launch waits for each process to come up", min=0.5, max=600.0),
     Param("max_duration", float, 0.0, unit="s",
           help="fail the mission when it runs longer (0: no limit)", min=0.0),
+    Param("bus_threads", str, "batch", choices=("batch", "normal"),
+          help="Linux scheduling of zenoh's own threads in app processes: batch "
+               "(SCHED_BATCH: they never preempt the app thread, so the puts of a step "
+               "leave in one wake-up) or normal"),
+    Param("db_cpus", list, [], item=int, min=0, max=4095,
+          help="CPUs the db may run on (Linux CPU affinity, as a process's cpus)"),
+    Param("logger_cpus", list, [], item=int, min=0, max=4095,
+          help="CPUs the default logger may run on (as a process's cpus)"),
 )
 
 PROCESS_PARAMS: tuple[Param, ...] = (
@@ -71,6 +80,9 @@ PROCESS_PARAMS: tuple[Param, ...] = (
           help="run in this container, one process with the other apps of the same "
                "container name, on one thread, in process order (default: a process of "
                "its own)"),
+    Param("cpus", list, [], item=int, min=0, max=4095,
+          help="CPUs the process (or its container) may run on, e.g. [0] (Linux CPU "
+               "affinity, as taskset -c; default: any)"),
 )
 _PROCESS_MAPS = ("config", "remap")
 
@@ -91,6 +103,8 @@ class ProcessSpec:
     clocked: bool = True
     #: the container that runs it ("": a process of its own)
     container: str = ""
+    #: the CPUs its process may run on (empty: any), see Mission.cpus
+    cpus: tuple[int, ...] = ()
     #: the App class (for the variables it reads and writes)
     app_cls: type | None = field(default=None, repr=False, compare=False)
 
@@ -141,6 +155,25 @@ class Mission:
         return Lockstep(dt=self.settings["lockstep_dt"], after=waits.after,
                         after_previous=waits.after_previous, master=chain[0] == name,
                         members=tuple(chain), startup_timeout=self.settings["startup_timeout"])
+
+    def os_processes(self) -> list[str]:
+        """The OS processes ``uvms launch`` starts: the db, each container,
+        each process outside a container."""
+        return ["db", *self.containers(), *(p.name for p in self.processes if not p.container)]
+
+    def cpus(self, name: str) -> tuple[tuple[int, ...], str]:
+        """``(cpus, key)`` of OS process ``name`` (a process, a container or
+        ``db``): the CPUs it may run on (empty: any) and the mission key
+        that says so, for messages.  A container's are those its apps give
+        (they do not differ, see :func:`load_mission`)."""
+        if name == "db":
+            return tuple(self.settings["db_cpus"]), "global.db_cpus"
+        members = self.containers().get(name) or [self.process(name)]
+        for p in members:
+            if p.cpus:
+                return p.cpus, ("global.logger_cpus" if p.index < 0
+                                else f"processes[{p.index}].cpus")
+        return (), ""
 
     def process(self, name: str) -> ProcessSpec:
         for p in self.processes:
@@ -296,16 +329,39 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
             index=i, app=spec["app"], name=pname, config=config, raw_config=dict(raw_config),
             remap=dict(remap), respawn=spec["respawn"], max_restarts=spec["max_restarts"],
             restart_delay=spec["restart_delay"], required=spec["required"],
-            clocked=spec["clocked"], container=spec["container"], app_cls=app_cls))
-    if settings["logger"] and not any(p.app == "logger" for p in mission.processes):
+            clocked=spec["clocked"], container=spec["container"], cpus=_cpus(spec["cpus"],
+                                                                             file, lines, where),
+            app_cls=app_cls))
+    for key in ("db_cpus", "logger_cpus"):
+        _cpus(settings[key], file, lines, f"global.{key}", key=f"global.{key}")
+    listed = any(p.app == "logger" for p in mission.processes)
+    if settings["logger"] and not listed:
         # Started by default, first, so it records every other process.
         logger = app_lookup("logger", file=file, key="global.logger")
         mission.processes.insert(0, ProcessSpec(
             index=-1, app="logger", name="logger",
             config=resolve(logger.param_list(), {}, where="logger"), raw_config={}, remap={},
-            respawn=True, max_restarts=3, restart_delay=0.5, required=True, clocked=False))
+            respawn=True, max_restarts=3, restart_delay=0.5, required=True, clocked=False,
+            cpus=tuple(settings["logger_cpus"])))
+    elif settings["logger_cpus"]:
+        why = "the mission lists its own logger (set cpus there)" if listed else \
+            "global.logger is false"
+        raise ConfigError(f"logger_cpus is for the default logger, but {why}", file=file,
+                          line=lines.get("global.logger_cpus"), key="global.logger_cpus")
     _check_containers(mission, lines)   # after the logger: a container may not take its name
     return mission
+
+
+def _cpus(cpus: list[int], file: str, lines: dict[str, int], where: str, *,
+          key: str | None = None) -> tuple[int, ...]:
+    """A ``cpus`` list as a tuple; a CPU given twice is an error.  Whether
+    the CPUs exist is for the machine that runs the process to say
+    (apps.runner.check_cpus)."""
+    key = key or f"{where}.cpus"
+    if len(set(cpus)) != len(cpus):
+        raise ConfigError(f"a CPU is listed twice: {cpus}", file=file,
+                          line=lines.get(key) or lines.get(where), key=key)
+    return tuple(cpus)
 
 
 def _check_containers(mission: Mission, lines: dict[str, int]) -> None:
@@ -333,6 +389,12 @@ def _check_containers(mission: Mission, lines: dict[str, int]) -> None:
                                   "runs as one process and is never restarted, so its apps "
                                   "cannot respawn", file=file,
                                   line=lines.get(f"{where}.respawn"), key=f"{where}.respawn")
+            pinned = next((q for q in members if q.cpus), None)
+            if p.cpus and pinned is not None and set(p.cpus) != set(pinned.cpus):
+                raise ConfigError(f"container {cname!r} is one process: its apps cannot run on "
+                                  f"different CPUs ({pinned.name}: {list(pinned.cpus)}, "
+                                  f"{p.name}: {list(p.cpus)})", file=file,
+                                  line=lines.get(f"{where}.cpus"), key=f"{where}.cpus")
             if lockstep and p.clocked != first.clocked:
                 clocked, free = (first, p) if first.clocked else (p, first)
                 raise ConfigError(f"container {cname!r} mixes a clocked process "

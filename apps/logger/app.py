@@ -40,6 +40,9 @@ class Logger(App):
               choices=("zstd", "lz4", "none")),
     )
     SUBSCRIBES = (Sub("*", None, "every variable of the community"),)
+    # Recorded at each tick: the samples wait in zenoh's channel until then,
+    # so zenoh's threads never wait for the GIL the writer holds.
+    BATCHED_MAIL = True
 
     def on_startup(self, config):
         if config["file"]:
