@@ -15,6 +15,7 @@ from typing import Callable, Sequence
 
 import zenoh
 
+from uvms_common.bus import is_pattern, keyexpr_matcher
 from uvms_common.errors import UvmsError
 
 DEFAULT_PORT = 7447
@@ -104,6 +105,14 @@ class _Polled(_Handle):
         super().__init__(sub)
         self._recv = sub.try_recv
         self._callback = callback
+        self.on_close: Callable[[], None] = lambda: None
+
+    def close(self):
+        try:
+            self.on_close()
+        except ValueError:   # already done
+            pass
+        super().close()
 
     def poll(self) -> int:
         """Hand what arrived to the callback; returns how many samples."""
@@ -307,6 +316,7 @@ class ZenohTransport:
         self._origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self._handles: list[_Handle] = []
         self._lock = threading.Lock()
+        self._own_polled: list[tuple[Callable[[str], bool], Callable]] = []
 
     @classmethod
     def connect(cls, endpoints: Sequence[str], *, sender: str = "") -> "ZenohTransport":
@@ -316,7 +326,16 @@ class ZenohTransport:
         pub = self.session.declare_publisher(key, allowed_destination=self._origin)
         self._keep(pub)
         attachment = self.sender or None
-        return lambda payload: pub.put(payload, attachment=attachment)
+        if self._origin != zenoh.Locality.ANY:
+            return lambda payload: pub.put(payload, attachment=attachment)
+        sender, own = self.sender.decode(), self._own_polled
+
+        def put(payload):
+            pub.put(payload, attachment=attachment)
+            for matches, callback in own:     # see subscribe_polled
+                if matches(key):
+                    callback(key, payload, sender)
+        return put
 
     def subscribe(self, keyexpr: str, callback):
         # Runs on zenoh's thread while it holds the GIL, or for a put of the
@@ -346,16 +365,27 @@ class ZenohTransport:
         the GIL for them: no thread switch per sample (with a Python
         callback, each sample waits for the GIL the app thread holds).  For
         mail that wakes nobody (all mail under lockstep, the logger's).
-        When the channel is full the network thread waits for the next poll
-        (back-pressure, never a loss), so poll at least every few tenths of
-        a second.
+        When the channel is full, zenoh's network thread waits for the next
+        poll, and the router, as for any slow subscriber, may drop samples
+        for this session: poll at least every few tenths of a second (the
+        runtime polls at each cycle and at each timeout of a lockstep wait).
+        The session's own puts reach ``callback`` at once, on the
+        publisher's thread, as they would reach a callback subscription.
         """
+        # The session's own puts do not go through the channel: the
+        # publisher, on the app thread, could find it full and wait for
+        # itself.  They are handed to the callback at once (publisher above).
         sub = self.session.declare_subscriber(
             keyexpr, zenoh.handlers.FifoChannel(self.POLL_CAPACITY),
-            allowed_origin=self._origin)
+            allowed_origin=zenoh.Locality.REMOTE)
         h = _Polled(sub, callback)
         with self._lock:
             self._handles.append(h)
+            if self._origin == zenoh.Locality.ANY:
+                own = (keyexpr_matcher(keyexpr) if is_pattern(keyexpr) else keyexpr.__eq__,
+                       callback)
+                self._own_polled.append(own)
+                h.on_close = lambda: self._own_polled.remove(own)
         return h
 
     def waker(self, keyexpr: str) -> ChannelWaker:

@@ -67,8 +67,9 @@ class SessionPlan:
     batch_threads : bool
         Start zenoh's threads under ``SCHED_BATCH`` (mission key
         ``global.bus_threads``; Linux only, elsewhere there is nothing to
-        do).  A woken batch thread waits for the running one to block
-        instead of preempting it: when the app thread publishes a step's
+        do).  A woken batch thread waits for the running one to block (or
+        for its time slice to end) instead of preempting it: when the app
+        thread publishes a step's
         variables, zenoh's sending thread does not take the CPU at the
         first put and again at each next one, but sends them together once
         the app waits (bench/pipeline.py, lockstep composed on 2 cores:
@@ -81,10 +82,17 @@ class SessionPlan:
 
     def open(self) -> "zenoh.Session":
         """Open the session; the threads zenoh starts inherit this thread's
-        scheduling policy, which is restored afterwards."""
-        batch = self.batch_threads and hasattr(os, "SCHED_BATCH")
+        scheduling policy, which is then restored.  A caller started under
+        another policy than the normal one (``chrt``) keeps it, and so do
+        zenoh's threads."""
+        batch = (self.batch_threads and hasattr(os, "SCHED_BATCH")
+                 and os.sched_getscheduler(0) == os.SCHED_OTHER)
         if batch:
-            os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+            try:
+                os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+            except OSError as exc:   # a scheduling hint: the process runs without it
+                print(f"bus_threads: batch not applied: {exc}", file=sys.stderr, flush=True)
+                batch = False
         try:
             return bus.open_session(connect=self.endpoints)
         finally:
@@ -156,8 +164,9 @@ def _cpus_here(mission: Mission, name: str) -> tuple[int, ...]:
     here = os.sched_getaffinity(0)
     missing = sorted(set(cpus) - here)
     if missing:
-        raise ConfigError(f"CPU {', '.join(map(str, missing))} is not available on this "
-                          f"machine (CPUs here: {', '.join(map(str, sorted(here)))})",
+        raise ConfigError(f"CPU {', '.join(map(str, missing))} is not among those this "
+                          f"process may use ({', '.join(map(str, sorted(here)))}); change "
+                          "the CPUs, or remove the key to let the OS place the process",
                           file=str(mission.path), key=key)
     return cpus
 
@@ -170,11 +179,19 @@ def check_cpus(mission: Mission) -> None:
 
 
 def pin_cpus(mission: Mission, name: str) -> None:
-    """Keep this process (all its threads, which zenoh starts later) on the
-    CPUs that ``mission`` gives process or container ``name``, if any."""
+    """Keep this process on the CPUs that ``mission`` gives process or
+    container ``name``, if any: every thread it has (Linux sets a thread's
+    affinity, not a process's) and those started later (zenoh's), which
+    inherit it from the thread that starts them."""
     cpus = _cpus_here(mission, name)
-    if cpus:
-        os.sched_setaffinity(0, cpus)
+    if not cpus:
+        return
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except (OSError, ValueError):   # a thread that just ended
+            pass
+    os.sched_setaffinity(0, cpus)       # this one, at least, or the error
 
 
 def build_runtime(app_name: str, *, mission_file: str | None, instance: str | None,

@@ -76,8 +76,10 @@ class Watcher:
         self.t = None
         self.port, self.community, self.variables = port, community, variables
         # Variables of which only the first sample counts: the others are
-        # dropped unread, so that watching costs the run next to nothing.
+        # dropped unread, and the subscription is closed soon after
+        # (close_done), so that watching adds little to the run.
         self.first_only = set(first_only)
+        self.handles: dict[str, object] = {}
         self.samples: dict[str, list] = {v: [] for v in variables}
         self.lock = threading.Lock()
 
@@ -91,7 +93,13 @@ class Watcher:
                     raise
         for v in self.variables:
             key = f"uvms/{self.community}/{v}"
-            self.t.subscribe(key, lambda k, p, s=None, v=v: self._on(v, p))
+            self.handles[v] = self.t.subscribe(key, lambda k, p, s=None, v=v: self._on(v, p))
+
+    def close_done(self):
+        """Close the subscriptions of first-only variables that have their sample."""
+        for v in self.first_only:
+            if self.samples[v] and v in self.handles:
+                self.handles.pop(v).close()
 
     def _on(self, var, payload):
         now = time.time()   # the clock realtime apps stamp envelopes with
@@ -129,6 +137,7 @@ def _launch(mission: str, port: int, out: Path, watch: list[str], extra=(),
         while proc.poll() is None:
             for k, v in _process_rss(mission).items():
                 rss[k] = max(rss.get(k, 0), v)
+            w.close_done()
             time.sleep(0.5)
     finally:
         if proc.poll() is None:

@@ -324,3 +324,16 @@ def test_no_step_awaited_no_wake():
         pass
     _marker(hub, "a", 0.0)          # the thread is busy with a step: it looks itself
     assert not rt._wake.wait(0) and rt.ready(0)
+
+
+class Overlap(App):
+    NAME = "overlap"
+    SUBSCRIBES = (Sub("NAV_*", None), Sub("NAV_STATE", "double"))
+
+
+def test_a_key_two_subscriptions_match_is_delivered_once():
+    hub = InMemoryHub()
+    rt = runtime(hub, Overlap)
+    for value in (1.0, 2.0):     # seq 0, as a plain script sends: no duplicate check by seq
+        put(hub, "NAV_STATE", "double", value, seq=0)
+    assert [m.value for m in rt.poll()] == [1.0, 2.0]

@@ -224,19 +224,38 @@ def test_lockstep_mail_is_polled_and_taken_while_a_step_waits(router, other):
     rt = AppRuntime(Sink, transport=t, community="wk",
                     lockstep=Lockstep(dt=0.02, after=("ghost",), members=("ghost", "sink")))
     rt.start()
+    th = threading.Thread(target=rt._wait_ready, args=(0.0, True), daemon=True)  # noqa: SLF001
     try:
         assert len(rt._polled) == 1                                        # noqa: SLF001
         data = other.declare_publisher("uvms/wk/DATA")
         wait_for(lambda: data.matching_status.matching, what="the app's subscription")
         data.put(messages.encode("double", 1.0, time=0.0, source="t", seq=1))
-        th = threading.Thread(target=rt._wait_ready, args=(0.0, True), daemon=True)  # noqa: SLF001
+        time.sleep(0.05)
+        assert len(rt._inbox) == 0      # noqa: SLF001  (in zenoh's channel, not queued)
         th.start()
         wait_for(lambda: len(rt._inbox) == 1, what="the pump during the wait")  # noqa: SLF001
-        assert rt.app.seen == []        # taken from zenoh, delivered at the step
     finally:
         rt.stop()
         th.join(5)
         rt.close()
+        t.close()
+
+
+def test_a_polled_subscription_hears_its_own_session_at_once(router):
+    # not through the channel, which the publishing thread could find full
+    t = bus.ZenohTransport.connect([bus.endpoint(router)], sender="me")
+    got = []
+    try:
+        h = t.subscribe_polled("uvms/wk/*", lambda k, p, s=None: got.append((k, p, s)))
+        put = t.publisher("uvms/wk/SELF")
+        put(b"1")
+        assert got == [("uvms/wk/SELF", b"1", "me")]
+        time.sleep(0.05)
+        assert h.poll() == 0 and len(got) == 1     # and only once
+        h.close()
+        put(b"2")
+        assert len(got) == 1
+    finally:
         t.close()
 
 

@@ -351,7 +351,38 @@ def test_a_container_app_s_mail_from_the_bus_waits_for_the_poll_and_a_mate_s_doe
     assert values == ([2.0] if polling else [1.0, 2.0])
     assert sub.poll() == (1 if polling else 0)
     values = [messages.decode(p).value if isinstance(p, bytes) else p.value for p in got]
-    assert sorted(values) == [1.0, 2.0]
+    assert values == ([2.0, 1.0] if polling else [1.0, 2.0])
+
+
+def test_mail_from_the_bus_before_a_step_comes_before_what_mates_publish_in_it():
+    from uvms_common.app import Lockstep
+    # r (outside) publishes V and A, then its marker; in the container, m
+    # relays A to V and x relays V to W: x must get r's V first, as
+    # in-process, though r's waited in the transport's queue
+    hub = InMemoryHub()
+    chain = ("r", "m", "x")
+    runtimes = [AppRuntime(Relay, transport=None, community=COMMUNITY, instance=name,
+                           clock=LockstepClock(0.0), remap=remap,
+                           lockstep=Lockstep(dt=0.02, after=(after,), members=chain))
+                for name, remap, after in (("m", {"IN": "A", "OUT": "V"}, "r"),
+                                           ("x", {"IN": "V", "OUT": "W"}, "m"))]
+    group = AppGroup(runtimes, name="box")
+    cbus = ContainerBus(PollingBase(hub))
+    for rt in runtimes:
+        rt.transport = cbus.transport()
+    group.flush = cbus.flush
+    w = Observer(hub, "W")
+    th = run_in_thread(group)
+    try:
+        w.put("V", 1.0)
+        w.put("A", 5.0)
+        w.t.publisher(keys.lockstep_key(COMMUNITY, "r"))(
+            messages.encode("double", 0.0, time=0.0, source="r", seq=0))
+        wait_for(lambda: len(w.got) == 2, what="x's two relays")
+        assert [m.value for m in w.got] == [1.0, 5.0]
+    finally:
+        group.stop()
+        th.join(10)
 
 
 def test_a_long_lockstep_wait_takes_every_member_s_polled_mail():

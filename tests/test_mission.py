@@ -228,17 +228,25 @@ def test_a_cpu_this_machine_lacks_stops_launch_before_it_starts_anything(procs, 
     path.write_text(GOOD.replace("  - app: counter\n", "  - app: counter\n    cpus: [4095]\n"))
     r = procs.run("launch", str(path), "--out", str(tmp_path / "run"))
     assert r.returncode == 2, r.stderr
-    assert "processes[1].cpus: CPU 4095 is not available on this machine (CPUs here:" in r.stderr
+    assert "processes[1].cpus: CPU 4095 is not among those this process may use (" in r.stderr
     assert not (tmp_path / "run").exists()
 
 
 PIN = """
-import os, sys
+import os, sys, threading
 from apps.registry import app_class
 from apps.runner import pin_cpus
 from uvms_common.mission import load_mission
+go = threading.Event()
+early = threading.Thread(target=go.wait)   # as a thread pool started on import
+early.start()
 pin_cpus(load_mission(sys.argv[1], app_lookup=app_class), sys.argv[2])
-print(",".join(map(str, sorted(os.sched_getaffinity(0)))))
+later = threading.Thread(target=go.wait)   # as zenoh's
+later.start()
+tasks = os.listdir("/proc/self/task")
+cpus = {",".join(map(str, sorted(os.sched_getaffinity(int(t))))) for t in tasks}
+go.set()
+print(" ".join(sorted(cpus)), len(tasks) == 3)
 """
 
 
@@ -258,4 +266,4 @@ def test_a_process_keeps_to_its_cpus(tmp_path, name):
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     want = here if name == "timer" else [one]     # the timer may run anywhere
-    assert r.stdout.strip() == ",".join(map(str, want))
+    assert r.stdout.split() == [",".join(map(str, want)), "True"]

@@ -213,7 +213,13 @@ class App:
         """Called once with the resolved config, before any mail (OnStartUp)."""
 
     def on_new_mail(self, mail: list[Mail]) -> None:
-        """Called with the mail that arrived since the last call, in order."""
+        """Called with the mail that arrived since the last call.
+
+        Each variable's mail is in the order it was sent.  Between
+        variables the order is that of arrival, except for mail taken in
+        batches (under lockstep, and for an app with ``BATCHED_MAIL``): over
+        Zenoh that comes grouped by subscription; do not depend on it.
+        """
 
     def iterate(self) -> None:
         """Called at ``app_tick`` Hz (or on wake mail in ``mail`` mode)."""
@@ -381,7 +387,8 @@ class AppRuntime:
         self._wake_patterns: list[Callable[[str], bool]] = []
         self._subs: list = []
         self._polled: list[Callable[[], int]] = []   # polls of subscribe_polled handles
-        self._idle_pump: Callable[[], None] = self._pump   # see share
+        self._pump_all: Callable[[], None] = self._pump   # and of the thread's others (share)
+        self._key_owner: dict[str, object] = {}   # bus key -> the subscription queueing it
         self._sub_names: dict[str, str] = {}    # bus key -> declared name (exact subs)
         self._sub_types: dict[str, str | None] = {}
         self._pattern_types: list[tuple[Callable[[str], bool], str | None]] = []
@@ -450,15 +457,19 @@ class AppRuntime:
             self._sub_types[keyexpr] = sub.type
             if sub.wake:
                 self._wake_keys.add(keyexpr)
-        inbox, waker = self._inbox, self._wake
+        inbox, waker, owners = self._inbox, self._wake, self._key_owner
         # Under lockstep only step markers end a wait (the step delivers the
         # mail), so mail wakes nobody: a wake-up per sample would cost a
         # thread switch each, for nothing.
         wakes = sub.wake and self.lockstep is None
+        me = object()
 
         def on_sample(key, payload, sender=None, wake=wakes):
             # On a transport thread: only queue, and wake the app thread.
-            inbox.append((key, payload, sender, False))
+            # A key that two subscriptions match (NAV_* and NAV_STATE) is
+            # queued by the first that brought it, once.
+            if owners.setdefault(key, me) is me:
+                inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
         polled = getattr(self.transport, "subscribe_polled", None)
@@ -467,11 +478,9 @@ class AppRuntime:
                 and keyexpr != getattr(self._wake, "keyexpr", None):
             # Mail that wakes nobody waits on the transport's side until
             # the app thread takes it (_pump): no thread switch per sample.
-            # Each variable's mail keeps its order; a batch holds the
-            # variables in the order of the subscriptions, not of arrival
-            # (as a ROS 2 executor's), which under lockstep is the same at
-            # every run (arrival order between processes that run side by
-            # side is not).  Other apps keep arrival order: a mail-mode
+            # Each variable's mail keeps its order; between variables a
+            # batch is grouped by subscription, not in arrival order (see
+            # App.on_new_mail).  Other apps keep arrival order: a mail-mode
             # app's wake mail must not overtake the data sent before it.
             handle = polled(keyexpr, functools.partial(on_sample, wake=False))
             self._subs.append(handle)
@@ -748,14 +757,16 @@ class AppRuntime:
         stopped.  The transport's own waker (the fast key) is not used: one
         thread cannot wait in several channels.  ``container`` names the
         group in the status report.  ``pump`` takes every member's polled
-        mail, which a long lockstep wait of this one does now and then.
+        mail (AppGroup._pump): before a lockstep step, so that mail from the
+        bus that came before the step is queued before what members publish
+        in it, and at a long wait's timeouts.
         """
         if self.app is not None:
             raise UvmsError(f"{self.instance}: share() after start()")
         self._wake, self._stop, self._shared = waker, stop, True
         self.container = container
         if pump is not None:
-            self._idle_pump = pump
+            self._pump_all = pump
 
     def run(self) -> int:
         """Run until stopped (MOOS's Run loop); returns the exit code."""
@@ -857,7 +868,7 @@ class AppRuntime:
                 if self._wake.wait(0.2):
                     self._wake.clear()
                 else:   # a long wait must not let the transport's queues fill up
-                    self._idle_pump()
+                    self._pump_all()
                 if not warned and time.monotonic() - started > self.lockstep.stall_warning:
                     warned = True
                     self.log(f"{self.instance}: lockstep: step {t:g} still waiting for "
@@ -888,6 +899,7 @@ class AppRuntime:
                 missing = sorted(set(ls.members) - self._members_up)
                 self.stop(1, f"lockstep: {', '.join(missing)} never came up")
                 return False
+            self._pump_all()
             time.sleep(0.01)
         return True
 
@@ -903,6 +915,9 @@ class AppRuntime:
         t = ls.t0 + k * ls.dt
         if not self._wait_ready(t, first=k == 0):
             return False
+        # What came before the step, queued before what the step's earlier
+        # apps of this thread publish in it (a container's), as in-process.
+        self._pump_all()
         self.step(t)
         self._publish_marker(t)
         return True

@@ -58,8 +58,8 @@ GLOBAL_PARAMS: tuple[Param, ...] = (
           help="fail the mission when it runs longer (0: no limit)", min=0.0),
     Param("bus_threads", str, "batch", choices=("batch", "normal"),
           help="Linux scheduling of zenoh's own threads in app processes: batch "
-               "(SCHED_BATCH: they never preempt the app thread, so the puts of a step "
-               "leave in one wake-up) or normal"),
+               "(SCHED_BATCH: woken, they do not preempt the app thread, so the puts of a "
+               "step leave together) or normal"),
     Param("db_cpus", list, [], item=int, min=0, max=4095,
           help="CPUs the db may run on (Linux CPU affinity, as a process's cpus)"),
     Param("logger_cpus", list, [], item=int, min=0, max=4095,
