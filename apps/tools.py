@@ -183,6 +183,17 @@ def poke(transport, community: str, assignments: Sequence[str], *, type_name: st
     return code
 
 
+def _ranges(numbers) -> str:
+    """``[0, 1, 2, 5]`` as ``0-2,5``."""
+    runs: list[list[int]] = []
+    for n in sorted(numbers):
+        if runs and n == runs[-1][1] + 1:
+            runs[-1][1] = n
+        else:
+            runs.append([n, n])
+    return ",".join(f"{a}-{b}" if b > a else str(a) for a, b in runs)
+
+
 def ps(transport, community: str, out: TextIO = sys.stdout) -> int:
     """List live apps with their tick rate and status."""
     names = sorted(k.rsplit("/", 1)[-1] for k in transport.tokens(keys.live_key(community, "*")))
@@ -192,7 +203,8 @@ def ps(transport, community: str, out: TextIO = sys.stdout) -> int:
     for name in names:
         st = statuses.get(f"{name.upper()}_STATUS")
         if isinstance(st, messages.Status):
-            process = f"{st.container} (pid {st.pid})" if st.container else f"pid {st.pid}"
+            where = f"pid {st.pid}" + (f", cpus {_ranges(st.cpus)}" if st.cpus else "")
+            process = f"{st.container} ({where})" if st.container else where
             body.append((name, st.kind, process, f"{st.tick_hz:.1f}/{st.app_tick:g} Hz",
                          f"{st.mail_in}/{st.mail_out}", str(st.rejected), str(st.errors),
                          st.last_error[:50]))

@@ -292,7 +292,7 @@ def test_live_scope_refreshes_and_ps_lists_apps(launched, procs, port, tmp_path)
             else None
     rows = wait_for(ps_rows, 20, what="ps to list every app with its status")
     assert " Hz" in rows["relay"] and "relay" in rows["relay"]
-    assert f"pid {pids_with(str(path), '--name relay')[0]}" in rows["relay"]   # its own process
+    assert f"pid {pids_with(str(path), '--name relay')[0]}, cpus " in rows["relay"]   # its own
 
 
 def test_warp_clock_mission_runs_on_warped_time(procs, tmp_path, port):
@@ -333,11 +333,14 @@ processes:
     container: box
     remap: {{IN: MID}}
     config: {{gain: 3.0}}
+    cpus: [{cpu}]
 """
 
 
 def test_a_container_runs_its_apps_in_one_process_on_the_bus(launched, procs, port):
-    p, client, path, out = launched(CONTAINER_MISSION.format(port=port), community="box")
+    cpu = max(os.sched_getaffinity(0))
+    p, client, path, out = launched(CONTAINER_MISSION.format(port=port, cpu=cpu),
+                                    community="box")
     log = (path.parent / "launch.log").read_text()
     assert "all 2 processes up (the db and 2 apps)" in log   # one container for two apps
     assert len(pids_with("container", "box", str(path))) == 1
@@ -351,7 +354,9 @@ def test_a_container_runs_its_apps_in_one_process_on_the_bus(launched, procs, po
     assert r.returncode == 0, r.stderr
     rows = {ln.split()[0]: ln for ln in r.stdout.splitlines()[1:]}
     pid = pids_with("container", "box", str(path))[0]
-    assert f"box (pid {pid})" in rows["first"] and f"box (pid {pid})" in rows["second"]
+    # one process, on the CPU its second app asks for (for the container)
+    where = f"box (pid {pid}, cpus {cpu})"
+    assert where in rows["first"] and where in rows["second"]
     assert client.value("MID").value == 3.0 and client.value("MID").seq == 1
     # the container is one process for launch: its death ends the mission, named
     os.kill(pids_with("container", "box", str(path))[0], signal.SIGKILL)
@@ -367,3 +372,11 @@ def test_a_container_runs_its_apps_in_one_process_on_the_bus(launched, procs, po
 def test_container_command_errors(procs, args, fragment):
     r = procs.run(*args)
     assert r.returncode == 2 and fragment in r.stderr, r.stderr
+
+
+@pytest.mark.parametrize("cpus, text", [
+    ([0], "0"), ([0, 1], "0-1"), ([3, 0, 1, 2, 7, 9, 10], "0-3,7,9-10"), ([5, 7], "5,7"),
+])
+def test_ps_writes_cpu_sets_as_ranges(cpus, text):
+    from apps.tools import _ranges
+    assert _ranges(cpus) == text

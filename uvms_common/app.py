@@ -706,7 +706,8 @@ class AppRuntime:
             config_warnings=list(self.config_warnings), last_error=self.last_error,
             errors=self.errors, params=dict(self.config),
             extra=self.app.status_extra() if self.app else {},
-            pid=os.getpid(), container=self.container)
+            pid=os.getpid(), container=self.container,
+            cpus=sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else [])
 
     def _publish_status(self) -> None:
         self.notify(self.status_var, self.status(), "status")

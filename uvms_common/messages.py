@@ -141,6 +141,8 @@ class Status(msgspec.Struct, forbid_unknown_fields=True, kw_only=True):
     #: the OS process it runs in, and its container ("": a process of its own)
     pid: int = 0
     container: str = ""
+    #: the CPUs that process may run on (empty: not known, e.g. not Linux)
+    cpus: list[int] = []
 
 
 @dataclass(frozen=True)
