@@ -108,10 +108,8 @@ class _Polled(_Handle):
         self.on_close: Callable[[], None] = lambda: None
 
     def close(self):
-        try:
-            self.on_close()
-        except ValueError:   # already done
-            pass
+        forget, self.on_close = self.on_close, lambda: None   # once
+        forget()
         super().close()
 
     def poll(self) -> int:
@@ -316,7 +314,10 @@ class ZenohTransport:
         self._origin = zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
         self._handles: list[_Handle] = []
         self._lock = threading.Lock()
+        # The polled subscriptions of this session, and per key it publishes
+        # the callbacks of those that match it (see subscribe_polled).
         self._own_polled: list[tuple[Callable[[str], bool], Callable]] = []
+        self._own_routes: dict[str, list[Callable]] = {}
 
     @classmethod
     def connect(cls, endpoints: Sequence[str], *, sender: str = "") -> "ZenohTransport":
@@ -328,13 +329,15 @@ class ZenohTransport:
         attachment = self.sender or None
         if self._origin != zenoh.Locality.ANY:
             return lambda payload: pub.put(payload, attachment=attachment)
-        sender, own = self.sender.decode(), self._own_polled
+        sender = self.sender.decode()
+        with self._lock:    # the polled subscriptions of this session that hear it
+            own = self._own_routes.setdefault(
+                key, [cb for matches, cb in self._own_polled if matches(key)])
 
         def put(payload):
             pub.put(payload, attachment=attachment)
-            for matches, callback in own:     # see subscribe_polled
-                if matches(key):
-                    callback(key, payload, sender)
+            for callback in own:     # see subscribe_polled
+                callback(key, payload, sender)
         return put
 
     def subscribe(self, keyexpr: str, callback):
@@ -382,10 +385,20 @@ class ZenohTransport:
         with self._lock:
             self._handles.append(h)
             if self._origin == zenoh.Locality.ANY:
-                own = (keyexpr_matcher(keyexpr) if is_pattern(keyexpr) else keyexpr.__eq__,
-                       callback)
+                matches = keyexpr_matcher(keyexpr) if is_pattern(keyexpr) else keyexpr.__eq__
+                own = (matches, callback)
                 self._own_polled.append(own)
-                h.on_close = lambda: self._own_polled.remove(own)
+                for key, route in self._own_routes.items():
+                    if matches(key):
+                        route.append(callback)
+
+                def forget():
+                    with self._lock:
+                        self._own_polled.remove(own)
+                        for key, route in self._own_routes.items():
+                            if matches(key):
+                                route.remove(callback)
+                h.on_close = forget
         return h
 
     def waker(self, keyexpr: str) -> ChannelWaker:

@@ -77,8 +77,8 @@ def _transport(args):
 def cmd_db(args) -> int:
     from .runner import BusOptions, build_runtime, run_process
     runtime, plan = build_runtime("db", mission_file=args.mission, instance="db",
-                                       overrides=args.overrides,
-                                       opts=BusOptions(args.community, args.port, args.connect))
+                                  overrides=args.overrides,
+                                  opts=BusOptions(args.community, args.port, args.connect))
     if args.listen:
         runtime.config["listen"] = list(runtime.config["listen"]) + args.listen
     _exit_now(run_process(runtime, plan))
@@ -94,8 +94,8 @@ def cmd_app(args) -> int:
         return 0
     from .runner import BusOptions, build_runtime, run_process
     runtime, plan = build_runtime(args.name, mission_file=args.mission,
-                                       instance=args.instance, overrides=args.overrides,
-                                       opts=BusOptions(args.community, args.port, args.connect))
+                                  instance=args.instance, overrides=args.overrides,
+                                  opts=BusOptions(args.community, args.port, args.connect))
     _exit_now(run_process(runtime, plan))
 
 
@@ -105,7 +105,7 @@ def cmd_container(args) -> int:
         raise ConfigError("uvms container: --mission FILE is required (the container is "
                           "declared there)")
     group, plan = build_group(args.name, mission_file=args.mission, overrides=args.overrides,
-                                   opts=BusOptions(args.community, args.port, args.connect))
+                              opts=BusOptions(args.community, args.port, args.connect))
     _exit_now(run_group(group, plan))
 
 

@@ -69,11 +69,10 @@ class SessionPlan:
         ``global.bus_threads``; Linux only, elsewhere there is nothing to
         do).  A woken batch thread waits for the running one to block (or
         for its time slice to end) instead of preempting it: when the app
-        thread publishes a step's
-        variables, zenoh's sending thread does not take the CPU at the
-        first put and again at each next one, but sends them together once
-        the app waits (bench/pipeline.py, lockstep composed on 2 cores:
-        11-12x against 8-9x).  What zenoh receives only queues for the app
+        thread publishes a step's variables, zenoh's sending thread does
+        not take the CPU at the first put and again at each next one, but
+        sends them together once the app waits (bench/pipeline.py,
+        lockstep composed on 2 cores: 11-12x against 8-9x).  What zenoh receives only queues for the app
         thread (channels, or callbacks that queue), which would take it
         after its work anyway.
     """
@@ -173,7 +172,7 @@ def _cpus_here(mission: Mission, name: str) -> tuple[int, ...]:
 
 def check_cpus(mission: Mission) -> None:
     """Raise ConfigError if a process of ``mission`` asks for a CPU this
-    machine does not have (before ``uvms launch`` starts anything)."""
+    process may not use (before ``uvms launch`` starts anything)."""
     for name in mission.os_processes():
         _cpus_here(mission, name)
 
@@ -186,12 +185,14 @@ def pin_cpus(mission: Mission, name: str) -> None:
     cpus = _cpus_here(mission, name)
     if not cpus:
         return
-    for tid in os.listdir("/proc/self/task"):
-        try:
-            os.sched_setaffinity(int(tid), cpus)
-        except (OSError, ValueError):   # a thread that just ended
-            pass
-    os.sched_setaffinity(0, cpus)       # this one, at least, or the error
+    os.sched_setaffinity(0, cpus)       # this thread, or the error
+    me = threading.get_native_id()
+    for tid in map(int, os.listdir("/proc/self/task")):
+        if tid != me:
+            try:
+                os.sched_setaffinity(tid, cpus)
+            except OSError:             # a thread that just ended
+                pass
 
 
 def build_runtime(app_name: str, *, mission_file: str | None, instance: str | None,
@@ -270,8 +271,7 @@ def build_group(container: str, *, mission_file: str, overrides: Sequence[str],
     runtimes, plan = [], None
     for spec in members:
         rt, plan = build_runtime(spec.app, mission_file=mission_file, instance=spec.name,
-                                      overrides=overrides, opts=opts, mission=mission,
-                                      pin=False)
+                                 overrides=overrides, opts=opts, mission=mission, pin=False)
         runtimes.append(rt)
     pin_cpus(mission, container)
     try:

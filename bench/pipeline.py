@@ -71,10 +71,12 @@ def _process_rss(path: str) -> dict[str, int]:
 class Watcher:
     """A bus session in this process that timestamps chosen variables."""
 
-    def __init__(self, port: int, community: str, variables: list[str],
+    def __init__(self, port: int, settings: dict, variables: list[str],
                  first_only: tuple[str, ...] = ()):
         self.t = None
-        self.port, self.community, self.variables = port, community, variables
+        self.port, self.variables = port, variables
+        self.settings = settings            # the mission's global settings
+        self.community = settings["community"]
         # Variables of which only the first sample counts: the others are
         # dropped unread, and the subscription is closed soon after
         # (close_done), so that watching adds little to the run.
@@ -126,8 +128,7 @@ def _launch(mission: str, port: int, out: Path, watch: list[str], extra=(),
     out.mkdir(parents=True, exist_ok=True)
     log = open(out / "bench-launch.log", "w")
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=log, stderr=subprocess.STDOUT)
-    w = Watcher(port, load_mission(mission, app_lookup=app_class).settings["community"], watch,
-                first_only)
+    w = Watcher(port, load_mission(mission, app_lookup=app_class).settings, watch, first_only)
     rss: dict[str, int] = {}
     # The /proc scan below holds the GIL; let the watcher's callbacks in
     # within 0.1 ms, as in the apps (apps.runner.tune_process).
@@ -156,7 +157,7 @@ def lockstep_bus(tmp: Path, mission_file: str = "pulley.yaml") -> dict:
     first, done = w.samples["NAV_TRUTH"][0], w.samples["MISSION_COMPLETE"][0]
     wall = done[0] - first[0]
     sim = done[1].time - first[1].time
-    steps = round(sim / load_mission(mission, app_lookup=app_class).settings["lockstep_dt"])
+    steps = round(sim / w.settings["lockstep_dt"])
     return {"mission": f"missions/{mission_file}", "sim_s": sim, "wall_s": wall,
             "real_time_factor": sim / wall, "steps": steps,
             "ms_per_step": 1e3 * wall / max(1, steps), "goal": 10.0, "peak_rss_kb": rss}

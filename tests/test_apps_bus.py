@@ -173,15 +173,28 @@ def test_a_polled_subscription_holds_samples_until_poll_in_arrival_order(router,
                  what="the polled subscription")
         for i in range(5):
             pubs["AB"[i % 2]].put(str(i).encode(), attachment=b"sender-x")
-        wait_for(lambda: (h.poll(), len(got))[1] == 5, what="five samples")
+        behind(t, other)        # the five are in the channel now...
+        assert got == []        # ...and nothing came behind the application's back
+        assert h.poll() == 5 and h.poll() == 0
         assert [(k.rsplit("/", 1)[-1], p) for k, p, _ in got] == [
             ("A", b"0"), ("B", b"1"), ("A", b"2"), ("B", b"3"), ("A", b"4")]
         assert keys.sender_name(got[0][2]) == "sender-x"
-        time.sleep(0.05)        # nothing arrives behind the application's back...
-        assert h.poll() == 0 and len(got) == 5
     finally:
         t.close()
-    assert h.poll() == 0        # ...and a closed subscription has nothing to hand
+    assert h.poll() == 0        # a closed subscription has nothing to hand
+
+
+def behind(t, other) -> None:
+    """Return once what ``other`` sent so far has reached ``t``'s session:
+    a sentinel sent after it, on the same link, has come to a callback."""
+    came = threading.Event()
+    sub = t.subscribe("uvms/sentinel/END", lambda k, p, s=None: came.set())
+    pub = other.declare_publisher("uvms/sentinel/END")
+    wait_for(lambda: pub.matching_status.matching, what="the sentinel's subscription")
+    pub.put(b"")
+    assert came.wait(10), "the sentinel did not come"
+    sub.close()
+    pub.undeclare()
 
 
 def test_a_failing_callback_does_not_stop_the_poll(router, other):
@@ -230,7 +243,7 @@ def test_lockstep_mail_is_polled_and_taken_while_a_step_waits(router, other):
         data = other.declare_publisher("uvms/wk/DATA")
         wait_for(lambda: data.matching_status.matching, what="the app's subscription")
         data.put(messages.encode("double", 1.0, time=0.0, source="t", seq=1))
-        time.sleep(0.05)
+        behind(t, other)
         assert len(rt._inbox) == 0      # noqa: SLF001  (in zenoh's channel, not queued)
         th.start()
         wait_for(lambda: len(rt._inbox) == 1, what="the pump during the wait")  # noqa: SLF001
@@ -246,15 +259,19 @@ def test_a_polled_subscription_hears_its_own_session_at_once(router):
     t = bus.ZenohTransport.connect([bus.endpoint(router)], sender="me")
     got = []
     try:
+        before = t.publisher("uvms/wk/EARLY")       # a publisher older than the subscription
         h = t.subscribe_polled("uvms/wk/*", lambda k, p, s=None: got.append((k, p, s)))
         put = t.publisher("uvms/wk/SELF")
         put(b"1")
-        assert got == [("uvms/wk/SELF", b"1", "me")]
-        time.sleep(0.05)
-        assert h.poll() == 0 and len(got) == 1     # and only once
+        before(b"0")
+        assert got == [("uvms/wk/SELF", b"1", "me"), ("uvms/wk/EARLY", b"0", "me")]
+        # and only so: a session's own put reaches its own subscriptions
+        # during the put, so the channel would have it by now
+        assert h.poll() == 0 and len(got) == 2
         h.close()
         put(b"2")
-        assert len(got) == 1
+        before(b"3")
+        assert len(got) == 2
     finally:
         t.close()
 
@@ -273,7 +290,8 @@ os._exit(0)
 """
 
 
-@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_BATCH"), reason="Linux only")
+@pytest.mark.skipif(not hasattr(__import__("os"), "SCHED_BATCH"),
+                    reason="SCHED_BATCH is Linux's; elsewhere bus_threads has nothing to do")
 @pytest.mark.parametrize("batch", [True, False])
 def test_a_session_plan_starts_zenoh_s_threads_as_batch_and_restores_the_caller(router, batch):
     # In a process of its own: zenoh's thread pools are made once per process.

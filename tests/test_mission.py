@@ -250,7 +250,8 @@ print(" ".join(sorted(cpus)), len(tasks) == 3)
 """
 
 
-@pytest.mark.skipif(not hasattr(__import__("os"), "sched_setaffinity"), reason="Linux only")
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_setaffinity"),
+                    reason="CPU affinity is Linux's; elsewhere cpus is refused (checked at launch)")
 @pytest.mark.parametrize("name", ["box", "db", "timer"])
 def test_a_process_keeps_to_its_cpus(tmp_path, name):
     import os

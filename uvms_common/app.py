@@ -472,33 +472,32 @@ class AppRuntime:
                 inbox.append((key, payload, sender, False))
             if wake:
                 waker.set()
-        polled = getattr(self.transport, "subscribe_polled", None)
-        batched = self.lockstep is not None or self.app_cls.BATCHED_MAIL
-        if batched and not wakes and polled is not None \
-                and keyexpr != getattr(self._wake, "keyexpr", None):
-            # Mail that wakes nobody waits on the transport's side until
-            # the app thread takes it (_pump): no thread switch per sample.
-            # Each variable's mail keeps its order; between variables a
-            # batch is grouped by subscription, not in arrival order (see
-            # App.on_new_mail).  Other apps keep arrival order: a mail-mode
-            # app's wake mail must not overtake the data sent before it.
-            handle = polled(keyexpr, functools.partial(on_sample, wake=False))
-            self._subs.append(handle)
-            self._polled.append(handle.poll)
-        else:
-            self._listen(keyexpr, on_sample)
+        # Mail that wakes nobody may wait on the transport's side until the
+        # app thread takes it (_pump): no thread switch per sample.  Each
+        # variable's mail keeps its order; between variables a batch is
+        # grouped by subscription, not in arrival order (see
+        # App.on_new_mail).  Other apps keep arrival order: a mail-mode
+        # app's wake mail must not overtake the data sent before it.
+        batched = not wakes and (self.lockstep is not None or self.app_cls.BATCHED_MAIL)
+        self._listen(keyexpr, on_sample, polled=batched)
         try:
             for key, payload in self.transport.get(keyexpr, timeout=2.0):
                 self._inbox.append((key, payload, None, True))
         except Exception as exc:  # the db may not be up yet: live mail still flows
             self.config_warnings.append(f"no current values for {sub.var}: {exc}")
 
-    def _listen(self, keyexpr: str, callback) -> None:
+    def _listen(self, keyexpr: str, callback, *, polled: bool = False) -> None:
         """Hand ``keyexpr``'s samples to ``callback(key, payload, sender, wake=)``:
         the waker's fast key through the wait itself (no wake needed), any
-        other key by a subscription."""
+        other key by a subscription, which with ``polled`` (and a transport
+        that can) holds them until :meth:`_pump`."""
+        subscribe_polled = getattr(self.transport, "subscribe_polled", None)
         if keyexpr == getattr(self._wake, "keyexpr", None):
             self._wake.route(functools.partial(callback, wake=False))
+        elif polled and subscribe_polled is not None:
+            handle = subscribe_polled(keyexpr, callback)
+            self._subs.append(handle)
+            self._polled.append(handle.poll)
         else:
             self._subs.append(self.transport.subscribe(keyexpr, callback))
 
@@ -916,9 +915,11 @@ class AppRuntime:
         t = ls.t0 + k * ls.dt
         if not self._wait_ready(t, first=k == 0):
             return False
-        # What came before the step, queued before what the step's earlier
-        # apps of this thread publish in it (a container's), as in-process.
-        self._pump_all()
+        if self._shared:
+            # A container's: what came over the bus before the step, queued
+            # before what its apps earlier in the step publish, as in-process
+            # (on its own, the app's poll takes it at the step anyway).
+            self._pump_all()
         self.step(t)
         self._publish_marker(t)
         return True

@@ -39,6 +39,13 @@ from .app import check_remap
 from .bus import check_variable
 from .params import Param, resolve
 
+def _each_cpu_once(cpus: list[int]) -> None:
+    """Whether the CPUs exist is for the machine that runs the process to
+    say (apps.runner.check_cpus); here only that none is given twice."""
+    if len(set(cpus)) != len(cpus):
+        raise ValueError(f"a CPU is listed twice: {cpus}")
+
+
 GLOBAL_PARAMS: tuple[Param, ...] = (
     Param("community", str, "uvms", help="community name (the key prefix uvms/<community>/)"),
     Param("port", int, 7447, help="the db's port on 127.0.0.1", min=1, max=65535),
@@ -60,9 +67,9 @@ GLOBAL_PARAMS: tuple[Param, ...] = (
           help="Linux scheduling of zenoh's own threads in app processes: batch "
                "(SCHED_BATCH: woken, they do not preempt the app thread, so the puts of a "
                "step leave together) or normal"),
-    Param("db_cpus", list, [], item=int, min=0, max=4095,
+    Param("db_cpus", list, [], item=int, min=0, max=4095, check=_each_cpu_once,
           help="CPUs the db may run on (Linux CPU affinity, as a process's cpus)"),
-    Param("logger_cpus", list, [], item=int, min=0, max=4095,
+    Param("logger_cpus", list, [], item=int, min=0, max=4095, check=_each_cpu_once,
           help="CPUs the default logger may run on (as a process's cpus)"),
 )
 
@@ -80,7 +87,7 @@ PROCESS_PARAMS: tuple[Param, ...] = (
           help="run in this container, one process with the other apps of the same "
                "container name, on one thread, in process order (default: a process of "
                "its own)"),
-    Param("cpus", list, [], item=int, min=0, max=4095,
+    Param("cpus", list, [], item=int, min=0, max=4095, check=_each_cpu_once,
           help="CPUs the process (or its container) may run on, e.g. [0] (Linux CPU "
                "affinity, as taskset -c; default: any)"),
 )
@@ -329,11 +336,8 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
             index=i, app=spec["app"], name=pname, config=config, raw_config=dict(raw_config),
             remap=dict(remap), respawn=spec["respawn"], max_restarts=spec["max_restarts"],
             restart_delay=spec["restart_delay"], required=spec["required"],
-            clocked=spec["clocked"], container=spec["container"], cpus=_cpus(spec["cpus"],
-                                                                             file, lines, where),
+            clocked=spec["clocked"], container=spec["container"], cpus=tuple(spec["cpus"]),
             app_cls=app_cls))
-    for key in ("db_cpus", "logger_cpus"):
-        _cpus(settings[key], file, lines, f"global.{key}", key=f"global.{key}")
     listed = any(p.app == "logger" for p in mission.processes)
     if settings["logger"] and not listed:
         # Started by default, first, so it records every other process.
@@ -350,18 +354,6 @@ def load_mission(path: str | Path, *, overrides: Sequence[str] = (),
                           line=lines.get("global.logger_cpus"), key="global.logger_cpus")
     _check_containers(mission, lines)   # after the logger: a container may not take its name
     return mission
-
-
-def _cpus(cpus: list[int], file: str, lines: dict[str, int], where: str, *,
-          key: str | None = None) -> tuple[int, ...]:
-    """A ``cpus`` list as a tuple; a CPU given twice is an error.  Whether
-    the CPUs exist is for the machine that runs the process to say
-    (apps.runner.check_cpus)."""
-    key = key or f"{where}.cpus"
-    if len(set(cpus)) != len(cpus):
-        raise ConfigError(f"a CPU is listed twice: {cpus}", file=file,
-                          line=lines.get(key) or lines.get(where), key=key)
-    return tuple(cpus)
 
 
 def _check_containers(mission: Mission, lines: dict[str, int]) -> None:
